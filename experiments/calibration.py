@@ -54,6 +54,23 @@ def relative_arm_error(j_est, j_true):
     return float(np.mean(errs))
 
 
+def subject_shape(subject) -> np.ndarray:
+    """The model's (8, 3) shape scales closest to an avatar subject: its bone lengths and
+    limb radii over the default's (a diagnostic: the surfaces still differ)."""
+    p, d = subject.proportions_mm(), jm.Proportions()
+    s = np.ones((8, 3))
+    s[0, 0] = p.skullbase_height / d.skullbase_height
+    s[0, 1:] = p.shoulder_half_width / d.shoulder_half_width
+    s[1, :] = p.head_half_height / d.head_half_height
+    for up, fo, ha in ((2, 3, 4), (5, 6, 7)):
+        s[up, 0] = p.upper_arm_length / d.upper_arm_length
+        s[up, 1:] = p.upper_arm_radius / d.upper_arm_radius
+        s[fo, 0] = p.forearm_length / d.forearm_length
+        s[fo, 1:] = p.forearm_radius / d.forearm_radius
+        s[ha, :] = p.hand_length / d.hand_length
+    return s
+
+
 def run_one(subject_seed, distance, observations, size):
     from jaxmocap.synth import AvatarSubject, make_sequence
 
@@ -73,6 +90,12 @@ def run_one(subject_seed, distance, observations, size):
     j_est = np.asarray(jm.joints_cam_mm(jnp.asarray(a, jnp.float32), jnp.asarray(tr, jnp.float32),
                                         jnp.asarray(shape, jnp.float32)))
     j_true = seq.joints[0]
+    # F at the true pose with the default shape and with the subject's own proportions:
+    # if the calibration ends below the latter with wrong lengths, F prefers a wrong shape
+    a_true, t_true = jnp.asarray(seq.angles[:1], jnp.float32), jnp.asarray(seq.translation[:1], jnp.float32)
+    F_true = [float(jm.evaluate_poses(a_true, t_true, obs, model=model, camera=seq.camera,
+                                      shape=jnp.asarray(sh, jnp.float32))[0][0])
+              for sh in (np.ones((8, 3)), subject_shape(subject))]
     L_est, L_true = lengths(j_est), lengths(j_true)
     len_err = {k: 100.0 * (L_est[k] / L_true[k] - 1.0) for k in L_est}
     scale = np.exp(np.mean([np.log(L_est[k] / L_true[k]) for k in L_est]))
@@ -84,6 +107,7 @@ def run_one(subject_seed, distance, observations, size):
         depth_est_mm=float(tr[2]), depth_true_mm=depth_true, depth_err_mm=float(tr[2] - depth_true),
         depth_err_pct=100.0 * float(tr[2] - depth_true) / depth_true,
         arm_err_rel_shoulders_mm=relative_arm_error(j_est, j_true), residual=report["residual_final"],
+        F_true_pose_default_shape=F_true[0], F_true_pose_subject_shape=F_true[1],
     )
 
 
@@ -111,7 +135,8 @@ def main(argv=None):
             le = np.abs(list(r["length_err_pct"].values()))
             print(f"subject {s} at {d:5.0f} mm: lengths |err| mean {le.mean():4.1f} % max {le.max():4.1f} %, "
                   f"depth {r['depth_err_mm']:+6.0f} mm ({r['depth_err_pct']:+5.1f} %), arms rel. shoulders "
-                  f"{r['arm_err_rel_shoulders_mm']:5.1f} mm, F {r['residual']:.3f}, {r['seconds']:.1f} s")
+                  f"{r['arm_err_rel_shoulders_mm']:5.1f} mm, F {r['residual']:.3f} (true pose: {r['F_true_pose_default_shape']:.3f} "
+                  f"default shape, {r['F_true_pose_subject_shape']:.3f} own proportions), {r['seconds']:.1f} s")
     ok = [r for r in rows if "error" not in r]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

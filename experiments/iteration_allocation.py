@@ -30,8 +30,7 @@ import numpy as np
 import jaxmocap as jm
 from jaxmocap.allocation import AllocationCurve, fit_quadratic, quadratic
 from jaxmocap.evaluate import joint_errors
-from jaxmocap.optim.simplex import initial_simplex
-from jaxmocap.register import RegistrationConfig, pack, register_simplices, search_box, unpack
+from jaxmocap.register import RegistrationConfig, pack
 from jaxmocap.render import RenderConfig
 
 
@@ -46,74 +45,72 @@ def observations_for(seq, frontend_kind: str):
 
 
 def make_batch_step(model, camera, cfg, rc):
+    """One frame of every grid point's tracker: ``register_frame`` (the tracker's own
+    step: arm proposals, region simplex, edge simplex from its final simplex) vmapped
+    over the previous poses and the per-tracker iteration budgets."""
     from jaxmocap.costs import prepare_observation
+    from jaxmocap.register import register_frame
 
     @jax.jit
     def step(q_prev, obs, xb, yb):
         obs = prepare_observation(obs)
-        lower, upper = jax.vmap(lambda q: search_box(q[20:], cfg))(q_prev)
-        qp = jnp.clip(q_prev, lower, upper)
-        stepv = cfg.simplex_factor * jnp.asarray(cfg.base_step, jnp.float32)
-        verts = initial_simplex(qp, stepv, lower, upper)
-        best, F, D, info = register_simplices(verts, obs, lower, upper, model=model,
-                                              camera=camera, shape=jm.default_shape(), cfg=cfg, render_config=rc,
-                                              region_budget=xb, edge_budget=yb)
-        return best, F, D
+
+        def one(q, x, y):
+            r = register_frame(q[:20], q[20:], obs, model=model, camera=camera, shape=jm.default_shape(), cfg=cfg,
+                               render_config=rc, region_budget=x, edge_budget=y)
+            return pack(r.angles, r.translation), r.region_residual, r.edge_residual
+
+        return jax.vmap(one)(q_prev, xb, yb)
 
     return step
 
 
-def measure_rho(model, camera, obs, q0, rc, iters=60, repeats=5):
-    """Time of one region and one edge iteration (ms) for one simplex, median of repeats."""
-    out = {}
-    for name, (x, y) in {"region": (iters, 0), "edge": (0, iters)}.items():
-        cfg = RegistrationConfig(region_iters=max(x, 1), edge_iters=y, rtol=0.0)
-        base = RegistrationConfig(region_iters=1, edge_iters=0, rtol=0.0)
-        f = make_batch_step(model, camera, cfg, rc)
-        g = make_batch_step(model, camera, base, rc)
-        xb, yb = jnp.array([max(x, 1)]), jnp.array([y])
-        ts, tb = [], []
-        for _ in range(repeats + 1):
-            t = time.perf_counter(); jax.block_until_ready(f(q0[None], obs, xb, yb)); ts.append(time.perf_counter() - t)
-            t = time.perf_counter(); jax.block_until_ready(g(q0[None], obs, jnp.array([1]), jnp.array([0])))
-            tb.append(time.perf_counter() - t)
-        extra = (np.median(ts[1:]) - np.median(tb[1:])) * 1e3
-        out[name] = extra / (iters - 1 if name == "region" else iters)
-    return out["region"], out["edge"]
+def measure_rho(model, camera, obs, q0, rc, lo=30, hi=150, repeats=7):
+    """Time of one region and one edge iteration (ms) for one tracker: the slope of the
+    frame time between ``lo`` and ``hi`` iterations of that step (no early stop), so
+    that the per-frame constants (proposals, initial simplices, the final scoring)
+    cancel.  One compiled step serves all four budgets; medians of ``repeats``."""
+    cfg = RegistrationConfig(region_iters=hi, edge_iters=hi, rtol=0.0)
+    f = make_batch_step(model, camera, cfg, rc)
+    q = q0[None]
+
+    def frame_ms(x, y):
+        xb, yb = jnp.array([x]), jnp.array([y])
+        jax.block_until_ready(f(q, obs, xb, yb))  # compiled / warm
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(f(q, obs, xb, yb))
+            ts.append(time.perf_counter() - t)
+        return float(np.median(ts)) * 1e3
+
+    rho_r = (frame_ms(hi, 0) - frame_ms(lo, 0)) / (hi - lo)
+    rho_e = (frame_ms(1, hi) - frame_ms(1, lo)) / (hi - lo)
+    return rho_r, rho_e
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=165)
-    ap.add_argument("--region", default="0,25,50,100,200", help="region iteration counts")
-    ap.add_argument("--edge", default="0,25,50,100,200", help="edge iteration counts")
-    ap.add_argument("--gestures", default=",".join(("raising_arms", "joy", "exclaiming", "asking")))
-    ap.add_argument("--frontend", choices=("frontend", "ideal"), default="frontend",
-                    help="observations from the image front end or ideal ones from the true class maps")
-    ap.add_argument("--out", default="results/allocation")
-    ap.add_argument("--install", action="store_true", help="also write jaxmocap/data/allocation.json")
-    args = ap.parse_args(argv)
-
+def sweep(args, model, rc):
+    """Track every sequence with every grid point's budgets; returns (results, grid, xs, ys, rho)."""
     from jaxmocap.synth import make_sequence
 
     xs = [int(v) for v in args.region.split(",")]
     ys = [int(v) for v in args.edge.split(",")]
     grid = [(x, y) for x in xs for y in ys if x + y > 0]
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    model = jm.default_model()
-    rc = RenderConfig()
     cfg = RegistrationConfig(region_iters=max(xs), edge_iters=max(ys))
     xb = jnp.array([g[0] for g in grid])
     yb = jnp.array([g[1] for g in grid])
     results = {"grid": grid, "config": dataclasses.asdict(cfg), "frames": args.frames, "frontend": args.frontend,
                "sequences": {}}
     rho = None
+    steps = {}  # one compiled step per camera (the sequences share one)
     for gesture in args.gestures.split(","):
         seq = make_sequence(gesture, seed=0, n_frames=args.frames)
         obs = observations_for(seq, args.frontend)
         cam = seq.camera
-        step = make_batch_step(model, cam, cfg, rc)
+        key = (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
+        if key not in steps:
+            steps[key] = make_batch_step(model, cam, cfg, rc)
+        step = steps[key]
         q0 = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))
         if rho is None:
             rho = measure_rho(model, cam, obs[0], q0, rc)
@@ -136,6 +133,46 @@ def main(argv=None):
                              mean_D=float(D[g].mean()), mistracked=e.mistracked_frames, lost=e.lost_frames,
                              err_2d_px=e.mean_2d_px, err_3d_mm=e.mean_3d_mm))
         results["sequences"][gesture] = rows
+    return results, grid, xs, ys, rho
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=165)
+    ap.add_argument("--region", default="0,25,50,100,200", help="region iteration counts")
+    ap.add_argument("--edge", default="0,25,50,100,200", help="edge iteration counts")
+    ap.add_argument("--gestures", default=",".join(("raising_arms", "joy", "exclaiming", "asking")))
+    ap.add_argument("--frontend", choices=("frontend", "ideal"), default="frontend",
+                    help="observations from the image front end or ideal ones from the true class maps")
+    ap.add_argument("--out", default="results/allocation")
+    ap.add_argument("--install", action="store_true", help="also write jaxmocap/data/allocation.json")
+    ap.add_argument("--from-grid", metavar="GRID_JSON",
+                    help="skip the sweep: refit and replot a saved grid.json, re-measuring rho_R and rho_E "
+                         "(e.g. on a quiet machine; the per-iteration times are the noisy part)")
+    args = ap.parse_args(argv)
+
+    from jaxmocap.synth import make_sequence
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = jm.default_model()
+    rc = RenderConfig()
+    if args.from_grid:
+        results = json.loads(Path(args.from_grid).read_text())
+        grid = [tuple(g) for g in results["grid"]]
+        xs = sorted({g[0] for g in grid})
+        ys = sorted({g[1] for g in grid})
+        seq = make_sequence(next(iter(results["sequences"])), seed=0, n_frames=1)
+        obs = observations_for(seq, results.get("frontend", "frontend"))
+        q0 = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))
+        rho = measure_rho(model, seq.camera, obs[0], q0, rc)
+        print(f"rho_R = {rho[0]:.3f} ms per region iteration, rho_E = {rho[1]:.3f} ms per edge iteration "
+              f"(re-measured; the sweep had {results.get('rho_region_ms', float('nan')):.3f} and "
+              f"{results.get('rho_edge_ms', float('nan')):.3f})")
+        args.frames = results["frames"]
+        args.frontend = results.get("frontend", "frontend")
+    else:
+        results, grid, xs, ys, rho = sweep(args, model, rc)
     results["rho_region_ms"], results["rho_edge_ms"] = rho
     (out / "grid.json").write_text(json.dumps(results, indent=2))
 

@@ -5,7 +5,10 @@ second of three single-hypothesis trackers, measured side by side in one run:
 * ``region``: the region step alone (F), ``R + E`` iterations;
 * ``region+edge``: the two-step registration at the allocation curve's optimum for the
   time of ``R + E`` region iterations (from ``jaxmocap/data/allocation.json`` if installed, else the defaults);
-* ``region+gradient``: the region step (``R`` iterations) then BFGS on the soft costs.
+* ``region+gradient``: the region step (``R`` iterations) then BFGS on the soft costs;
+* ``region-long`` (on request): the region step alone with ``--long-region-iters`` iterations
+  and no early stop, about the gradient tracker's time per frame (the equal-wall-time
+  comparison of the simplex and the gradient refinement; compare the fps columns).
 
 Every run goes through the image front end (background model, face colour models,
 segmentation) on the rendered frames and starts from the true first pose (calibration is
@@ -37,7 +40,7 @@ from jaxmocap.track import TrackerConfig, track
 GESTURES = ("raising_arms", "joy", "exclaiming", "asking")
 
 
-def configs(total: int, gradient_region: int):
+def configs(total: int, gradient_region: int, long_region: int = 1500):
     base = RegistrationConfig()
     try:
         from jaxmocap.allocation import AllocationCurve
@@ -57,6 +60,8 @@ def configs(total: int, gradient_region: int):
         "region+edge": two_step,
         "region+gradient": dataclasses.replace(base, region_iters=gradient_region, edge_iters=0,
                                                gradient=GradientConfig()),
+        # the simplex given about the gradient tracker's time per frame (no early stop)
+        "region-long": dataclasses.replace(base, region_iters=long_region, edge_iters=0, rtol=0.0),
     }, alloc_note
 
 
@@ -67,12 +72,16 @@ def main(argv=None):
     ap.add_argument("--total-iters", type=int, default=180, help="region + edge iterations per frame")
     ap.add_argument("--gradient-region-iters", type=int, default=120,
                     help="region iterations before the gradient refinement")
-    ap.add_argument("--trackers", default="region,region+edge,region+gradient", help="which rows to run")
+    ap.add_argument("--long-region-iters", type=int, default=1500,
+                    help="region iterations (no early stop) of the region-long row: the simplex at about the "
+                         "gradient tracker's time per frame")
+    ap.add_argument("--trackers", default="region,region+edge,region+gradient",
+                    help="which rows to run (also: region-long, for the equal-wall-time comparison)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="results")
     args = ap.parse_args(argv)
 
-    cfgs, alloc_note = configs(args.total_iters, args.gradient_region_iters)
+    cfgs, alloc_note = configs(args.total_iters, args.gradient_region_iters, args.long_region_iters)
     cfgs = {k: v for k, v in cfgs.items() if k in args.trackers.split(",")}
     print("trackers: " + "; ".join(f"{k}: region {c.region_iters}, edge {c.edge_iters}"
                                    f"{', gradient BFGS ' + str(c.gradient.max_steps) + ' steps' if c.gradient else ''}"

@@ -245,6 +245,7 @@ def track(
         from .allocation import AllocationCurve
 
         reg_cfg = AllocationCurve.load_default().config_for_budget(config.time_budget_ms, reg_cfg)
+        config = dataclasses.replace(config, registration=reg_cfg)  # Track.config shows the counts used
     render_config = config.render
     if render_config is None:
         from .render import RenderConfig

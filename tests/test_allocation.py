@@ -1,4 +1,5 @@
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -47,3 +48,41 @@ def test_config_for_budget_and_roundtrip(tmp_path):
     assert back == curve and back.meta == {"machine": "test"}
     with pytest.raises(ValueError):
         curve.allocate(0.0)
+
+
+@pytest.mark.slow
+def test_experiment_runs_from_one_command_and_refits(tmp_path):
+    """experiments/iteration_allocation.py end to end on a tiny grid (compiles the batched
+    tracker step: a few minutes), then the --from-grid refit of its grid.json."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "experiments" / "iteration_allocation.py"
+    out = tmp_path / "alloc"
+    argv = sys.argv
+    try:
+        sys.argv = [str(script), "--frames", "2", "--region", "0,1,2", "--edge", "0,1,2", "--gestures", "raising_arms",
+                    "--frontend", "ideal", "--out", str(out)]
+        with pytest.raises(SystemExit) as e:
+            runpy.run_path(str(script), run_name="__main__")
+        assert e.value.code == 0
+        for f in ("grid.json", "allocation.json", "surfaces.png", "curve.png"):
+            assert (out / f).stat().st_size > 0, f
+        grid = json.loads((out / "grid.json").read_text())
+        assert len(grid["grid"]) == 8 and len(grid["sequences"]["raising_arms"]) == 8
+        assert grid["rho_region_ms"] > 0 and grid["rho_edge_ms"] > 0
+        curve = AllocationCurve.load(out / "allocation.json")
+        x, y = curve.allocate(5.0)
+        assert x >= 0 and y >= 0
+
+        out2 = tmp_path / "refit"
+        sys.argv = [str(script), "--from-grid", str(out / "grid.json"), "--out", str(out2)]
+        with pytest.raises(SystemExit) as e:
+            runpy.run_path(str(script), run_name="__main__")
+        assert e.value.code == 0
+        refit = json.loads((out2 / "grid.json").read_text())
+        assert refit["sequences"] == grid["sequences"]  # the sweep is kept, only rho and the fit are redone
+        assert (out2 / "curve.png").stat().st_size > 0
+    finally:
+        sys.argv = argv

@@ -45,6 +45,24 @@ def test_track_with_ideal_observations_is_accurate(seq):
     assert err.mean_3d_mm < 60 and err.mean_2d_px < 2.5, err.summary()
 
 
+def test_time_budget_takes_the_iterations_from_the_shipped_curve(seq):
+    from jaxmocap.allocation import AllocationCurve
+
+    curve = AllocationCurve.load_default()
+    obs = [jm.observation_from_class_map(c) for c in seq.class_maps[:2]]
+    for budget_ms in (20.0, 150.0):
+        cfg = dataclasses.replace(FAST, time_budget_ms=budget_ms)
+        tr = track(seq.frames[:2], camera=seq.camera, config=cfg, initial_pose=(seq.angles[0], seq.translation[0]),
+                   observations=obs)
+        x, y = curve.allocate(budget_ms)
+        reg = tr.config.registration
+        assert (reg.region_iters, reg.edge_iters) == (int(round(x)), int(round(y)))
+        assert tr.config.time_budget_ms == budget_ms
+        # the split spends the budget: rho_R x + rho_E y = budget (up to rounding)
+        spent = reg.region_iters * curve.rho_region_ms + reg.edge_iters * curve.rho_edge_ms
+        assert abs(spent - budget_ms) <= curve.rho_region_ms + curve.rho_edge_ms
+
+
 def test_track_at_another_frame_size_returns_camera_frame_mm(seq, tracked):
     big = make_sequence("raising_arms", seed=1, first_frames=3, width=320, height=240)
     tr = track(big.frames, camera=big.camera, background=big.background, config=FAST,
