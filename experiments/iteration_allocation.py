@@ -149,6 +149,7 @@ def main(argv=None):
     ap.add_argument("--from-grid", metavar="GRID_JSON",
                     help="skip the sweep: refit and replot a saved grid.json, re-measuring rho_R and rho_E "
                          "(e.g. on a quiet machine; the per-iteration times are the noisy part)")
+    ap.add_argument("--rho", metavar="R,E", help="with --from-grid: use these rho_R, rho_E (ms) instead of measuring")
     args = ap.parse_args(argv)
 
     from jaxmocap.synth import make_sequence
@@ -165,9 +166,9 @@ def main(argv=None):
         seq = make_sequence(next(iter(results["sequences"])), seed=0, n_frames=1)
         obs = observations_for(seq, results.get("frontend", "frontend"))
         q0 = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))
-        rho = measure_rho(model, seq.camera, obs[0], q0, rc)
+        rho = tuple(float(v) for v in args.rho.split(",")) if args.rho else measure_rho(model, seq.camera, obs[0], q0, rc)
         print(f"rho_R = {rho[0]:.3f} ms per region iteration, rho_E = {rho[1]:.3f} ms per edge iteration "
-              f"(re-measured; the sweep had {results.get('rho_region_ms', float('nan')):.3f} and "
+              f"({'given' if args.rho else 're-measured'}; the sweep had {results.get('rho_region_ms', float('nan')):.3f} and "
               f"{results.get('rho_edge_ms', float('nan')):.3f})")
         args.frames = results["frames"]
         args.frontend = results.get("frontend", "frontend")
@@ -220,7 +221,8 @@ def main(argv=None):
     cs = ax.contourf(X, Y, quadratic(coef, X, Y), levels=20, cmap="viridis")
     fig.colorbar(cs, label="fitted mean 2-D error (px)")
     c = curve.curve(np.linspace(1, max(xs) * rho[0] + max(ys) * rho[1], 80))
-    ax.plot(c[:, 0], c[:, 1], "r-", lw=2, label="optimal allocation (3.24)")
+    # markers, not a line: the optimum can jump between the ends of the budget line
+    ax.plot(c[:, 0], c[:, 1], "r.", ms=6, label="optimal allocation (3.24)")
     ax.scatter(gx, gy, c="w", s=10, edgecolors="k")
     ax.set_xlim(0, max(xs)); ax.set_ylim(0, max(ys))
     ax.set_xlabel("region iterations x"); ax.set_ylabel("edge iterations y"); ax.legend()

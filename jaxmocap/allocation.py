@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -69,6 +70,15 @@ class AllocationCurve:
     def config_for_budget(self, budget_ms: float, base):
         """A RegistrationConfig with the iteration counts for ``budget_ms``."""
         x, y = self.allocate(budget_ms)
+        grid = self.meta.get("grid")
+        if grid:
+            gx, gy = max(g[0] for g in grid), max(g[1] for g in grid)
+            if x > gx + 0.5 or y > gy + 0.5:
+                warnings.warn(
+                    f"the allocation for {budget_ms:.0f} ms ({x:.0f} region, {y:.0f} edge iterations) lies outside "
+                    f"the measured grid (up to {gx} region and {gy} edge iterations): the quadratic fit is "
+                    "extrapolated there; rerun experiments/iteration_allocation.py with larger counts or set the "
+                    "iterations yourself", RuntimeWarning, stacklevel=2)
         return dataclasses.replace(base, region_iters=int(round(x)), edge_iters=int(round(y)))
 
     def save(self, path) -> Path:

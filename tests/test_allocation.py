@@ -50,6 +50,20 @@ def test_config_for_budget_and_roundtrip(tmp_path):
         curve.allocate(0.0)
 
 
+def test_allocation_outside_the_measured_grid_warns():
+    # z falls along y: the optimum of a large budget is all edge iterations, beyond the grid
+    curve = AllocationCurve((5.0, 0.0, -0.01, 0.0, 0.0, 0.0), 2.0, 2.0, meta=dict(grid=[[0, 50], [50, 0], [50, 50]]))
+    with pytest.warns(RuntimeWarning, match="outside the measured grid"):
+        cfg = curve.config_for_budget(400.0, RegistrationConfig())
+    assert (cfg.region_iters, cfg.edge_iters) == (0, 200)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cfg = curve.config_for_budget(60.0, RegistrationConfig())  # inside: no warning
+    assert (cfg.region_iters, cfg.edge_iters) == (0, 30)
+
+
 @pytest.mark.slow
 def test_experiment_runs_from_one_command_and_refits(tmp_path):
     """experiments/iteration_allocation.py end to end on a tiny grid (compiles the batched
