@@ -32,6 +32,7 @@ from jaxmocap.allocation import AllocationCurve, fit_quadratic, quadratic
 from jaxmocap.evaluate import joint_errors
 from jaxmocap.register import RegistrationConfig, pack
 from jaxmocap.render import RenderConfig
+from jaxmocap.track import _camera_key
 
 
 def observations_for(seq, frontend_kind: str):
@@ -107,7 +108,7 @@ def sweep(args, model, rc):
         seq = make_sequence(gesture, seed=0, n_frames=args.frames)
         obs = observations_for(seq, args.frontend)
         cam = seq.camera
-        key = (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
+        key = _camera_key(cam)
         if key not in steps:
             steps[key] = make_batch_step(model, cam, cfg, rc)
         step = steps[key]
@@ -163,10 +164,13 @@ def main(argv=None):
         grid = [tuple(g) for g in results["grid"]]
         xs = sorted({g[0] for g in grid})
         ys = sorted({g[1] for g in grid})
-        seq = make_sequence(next(iter(results["sequences"])), seed=0, n_frames=1)
-        obs = observations_for(seq, results.get("frontend", "frontend"))
-        q0 = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))
-        rho = tuple(float(v) for v in args.rho.split(",")) if args.rho else measure_rho(model, seq.camera, obs[0], q0, rc)
+        if args.rho:
+            rho = tuple(float(v) for v in args.rho.split(","))
+        else:  # one frame of the first sequence to time the step on
+            seq = make_sequence(next(iter(results["sequences"])), seed=0, n_frames=1)
+            obs = observations_for(seq, results.get("frontend", "frontend"))
+            q0 = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))
+            rho = measure_rho(model, seq.camera, obs[0], q0, rc)
         print(f"rho_R = {rho[0]:.3f} ms per region iteration, rho_E = {rho[1]:.3f} ms per edge iteration "
               f"({'given' if args.rho else 're-measured'}; the sweep had {results.get('rho_region_ms', float('nan')):.3f} and "
               f"{results.get('rho_edge_ms', float('nan')):.3f})")
