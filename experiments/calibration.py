@@ -8,8 +8,15 @@ error of the initial pose's elbows and wrists relative to the shoulders (mm).  A
 the same lengths after removing the global scale (the depth/size ambiguity: the
 proportions alone).
 
-    python experiments/calibration.py                   # 6 subjects x 5 distances
+    python experiments/calibration.py                   # 6 subjects x 5 distances, ~4 min
     python experiments/calibration.py --observations frontend
+    python experiments/calibration.py --first-pose bent --arm-proposals 256
+    python experiments/calibration.py --config '{"adjust_shape": false}'   # the default shape
+    python experiments/calibration.py --config '{"shape_classes": "silhouette"}' --neck
+
+Each row also reports F at the true pose with the default shape and with the subject's
+own proportions, and which elbows and wrists fell outside the frame.  The first
+calibration compiles (about 100 s on 2 cores), the others take about 3 s.
 
 Writes ``results/calibration/calibration.json`` and prints the table.
 """
@@ -71,28 +78,62 @@ def subject_shape(subject) -> np.ndarray:
     return s
 
 
-def run_one(subject_seed, distance, observations, size):
+#: the "bent" first pose (degrees; the right arm mirrored): arms a little away from the
+#: body, upper arms turned inwards and elbows bent, so that the elbow shows in the image
+#: plane (with the arms hanging nearly straight, as the gestures start, a silhouette does
+#: not show where the elbow lies along the arm)
+BENT_POSE_DEG = dict(shoulder_abduct=40.0, shoulder_twisting=-50.0, elbow_flexion=-75.0, shoulder_flexion=-5.0)
+
+
+def bent_first_frame(seq, subject, rng):
+    """Re-render the sequence's first frame with the arms in BENT_POSE_DEG (+-5 degrees
+    per angle and arm): returns (frame, class map, angles, joints)."""
+    from jaxmocap.body import ANGLE_INDEX, forward_kinematics
+    from jaxmocap.synth.avatar import Lighting, RenderSettings, build_avatar_mesh, render_frame, room_background
+
+    a = np.array(seq.angles[0], np.float64)
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        for name, deg in BENT_POSE_DEG.items():
+            mirrored = sign if name in ("shoulder_abduct", "shoulder_twisting") else 1.0
+            a[ANGLE_INDEX[f"{side}_{name}"]] = np.radians(mirrored * deg + rng.uniform(-5.0, 5.0))
+    jm.validate_angles(a[None], "bent first pose")
+    t = np.asarray(seq.translation[0], np.float64)
+    kin = forward_kinematics(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32), None, subject.proportions_mm())
+    settings = RenderSettings()
+    s = int(settings.supersample)
+    bg = room_background(seq.camera.width * s, seq.camera.height * s, 0)
+    r = render_frame(build_avatar_mesh(subject, settings), subject, np.asarray(kin.R_cam_segment, np.float64),
+                     np.asarray(kin.t_cam_segment_mm, np.float64), seq.camera, bg, Lighting(), settings)
+    frame = np.clip(np.rint(r.image_bgr), 0, 255).astype(np.uint8)
+    return frame, r.class_map, a, np.asarray(kin.joints_cam_mm, np.float64)
+
+
+def run_one(subject_seed, distance, observations, size, first_pose="gesture", model=None, config=None):
+    from jaxmocap.calibrate import CalibrationConfig
+
     from jaxmocap.synth import AvatarSubject, make_sequence
 
     subject = AvatarSubject.random(subject_seed) if subject_seed >= 0 else AvatarSubject()
     seq = make_sequence("raising_arms", seed=subject_seed + 100, n_frames=1, width=size[0], height=size[1],
                         subject=subject, distance_mm=distance)
+    frame, class_map, angles_true, j_true = seq.frames[0], seq.class_maps[0], seq.angles[0], seq.joints[0]
+    if first_pose == "bent":
+        frame, class_map, angles_true, j_true = bent_first_frame(seq, subject, np.random.default_rng(subject_seed))
     if observations == "ideal":
-        obs = jm.observation_from_class_map(seq.class_maps[0])
+        obs = jm.observation_from_class_map(class_map)
     else:
         fe = jm.Frontend()
-        fe.learn(seq.background, seq.frames[0])
-        obs = fe.observe(seq.frames[0])
-    model = jm.default_model()
+        fe.learn(seq.background, frame)
+        obs = fe.observe(frame)
+    model = jm.default_model() if model is None else model
     t = time.perf_counter()
-    shape, (a, tr), report = calibrate(obs, camera=seq.camera, model=model)
+    shape, (a, tr), report = calibrate(obs, camera=seq.camera, model=model, config=config or CalibrationConfig())
     secs = time.perf_counter() - t
     j_est = np.asarray(jm.joints_cam_mm(jnp.asarray(a, jnp.float32), jnp.asarray(tr, jnp.float32),
                                         jnp.asarray(shape, jnp.float32)))
-    j_true = seq.joints[0]
     # F at the true pose with the default shape and with the subject's own proportions:
     # if the calibration ends below the latter with wrong lengths, F prefers a wrong shape
-    a_true, t_true = jnp.asarray(seq.angles[:1], jnp.float32), jnp.asarray(seq.translation[:1], jnp.float32)
+    a_true, t_true = jnp.asarray(angles_true[None], jnp.float32), jnp.asarray(seq.translation[:1], jnp.float32)
     F_true = [float(jm.evaluate_poses(a_true, t_true, obs, model=model, camera=seq.camera,
                                       shape=jnp.asarray(sh, jnp.float32))[0][0])
               for sh in (np.ones((8, 3)), subject_shape(subject))]
@@ -102,12 +143,13 @@ def run_one(subject_seed, distance, observations, size):
     prop_err = {k: 100.0 * (L_est[k] / (scale * L_true[k]) - 1.0) for k in L_est}
     depth_true = float(seq.translation[0, 2])
     return dict(
-        subject_seed=subject_seed, distance_mm=distance, subject=subject.scales(), seconds=secs,
+        subject_seed=subject_seed, distance_mm=distance, first_pose=first_pose, subject=subject.scales(), seconds=secs,
         length_err_pct=len_err, proportion_err_pct=prop_err, global_scale=float(scale),
         depth_est_mm=float(tr[2]), depth_true_mm=depth_true, depth_err_mm=float(tr[2] - depth_true),
         depth_err_pct=100.0 * float(tr[2] - depth_true) / depth_true,
         arm_err_rel_shoulders_mm=relative_arm_error(j_est, j_true), residual=report["residual_final"],
         F_true_pose_default_shape=F_true[0], F_true_pose_subject_shape=F_true[1],
+        joints_outside_frame=report["joints_outside_frame"],
     )
 
 
@@ -118,14 +160,29 @@ def main(argv=None):
     ap.add_argument("--observations", choices=("ideal", "frontend"), default="ideal",
                     help="ideal: from the true class maps (calibration alone); frontend: segmented frames")
     ap.add_argument("--size", default="160x120")
+    ap.add_argument("--first-pose", choices=("gesture", "bent"), default="gesture",
+                    help="gesture: the gestures' start pose (arms hanging, elbows a little bent towards the camera); "
+                         "bent: elbows bent in the image plane (BENT_POSE_DEG)")
+    ap.add_argument("--arm-proposals", type=int, default=None,
+                    help="CalibrationConfig.arm_proposals (default: the config's)")
+    ap.add_argument("--config", default="{}", help="other CalibrationConfig fields as JSON, e.g. '{\"joint_pose\": true}'")
+    ap.add_argument("--neck", action="store_true", help="calibrate a model with a neck (MeshConfig(neck=True))")
     ap.add_argument("--out", default="results/calibration")
     args = ap.parse_args(argv)
+    import dataclasses
+
+    from jaxmocap.calibrate import CalibrationConfig
+
+    config = CalibrationConfig(**json.loads(args.config))
+    if args.arm_proposals is not None:
+        config = dataclasses.replace(config, arm_proposals=args.arm_proposals)
+    model = jm.BodyModel.build(config=jm.MeshConfig(neck=True)) if args.neck else jm.default_model()
     size = tuple(int(v) for v in args.size.split("x"))
     rows = []
     for s in range(args.subjects):
         for d in (float(v) for v in args.distances.split(",")):
             try:
-                r = run_one(s, d, args.observations, size)
+                r = run_one(s, d, args.observations, size, args.first_pose, model, config)
             except Exception as e:  # a failed calibration is a result too
                 r = dict(subject_seed=s, distance_mm=d, error=f"{type(e).__name__}: {e}")
                 print(f"subject {s} at {d:.0f} mm: FAILED {r['error']}")
@@ -164,12 +221,16 @@ def main(argv=None):
                 depth_err_pct=float(np.mean([abs(r["depth_err_pct"]) for r in rr])),
                 depth_err_mm=float(np.mean([abs(r["depth_err_mm"]) for r in rr])),
                 arm_err_mm=float(np.mean([r["arm_err_rel_shoulders_mm"] for r in rr])),
+                wrists_outside=int(sum(any("wrist" in j for j in r["joints_outside_frame"]) for r in rr)), n=len(rr),
             )
         summary["by_distance"] = by_d
-        print("\n| distance (mm) | segment length error (%) | depth error (mm) | depth error (%) | elbows+wrists rel. shoulders (mm) |")
-        print("|---|---|---|---|---|")
+        print("\n| distance (mm) | segment length error (%) | depth error (mm) | depth error (%) | elbows+wrists rel. shoulders (mm) | wrists outside the frame |")
+        print("|---|---|---|---|---|---|")
         for d, v in by_d.items():
-            print(f"| {d} | {v['length_abs_err_pct']:.1f} | {v['depth_err_mm']:.0f} | {v['depth_err_pct']:.1f} | {v['arm_err_mm']:.1f} |")
+            print(f"| {d} | {v['length_abs_err_pct']:.1f} | {v['depth_err_mm']:.0f} | {v['depth_err_pct']:.1f} | "
+                  f"{v['arm_err_mm']:.1f} | {v['wrists_outside']}/{v['n']} |")
+        print("\nper segment, mean |length error| (%): " + ", ".join(
+            f"{k} {v:.1f}" for k, v in summary["per_segment_abs_err_pct"].items()))
         print(f"\nall: lengths within 5 %: {100 * summary['length_within_5pct']:.0f} % of segments "
               f"(mean |err| {summary['length_abs_err_pct_mean']:.1f} %, proportions alone {summary['proportion_abs_err_pct_mean']:.1f} %); "
               f"depth within 5 %: {100 * summary['depth_within_5pct']:.0f} % of subjects; arms within 30 mm: "

@@ -20,8 +20,19 @@ factor s is placed at distance/s (a depth error of (1 - 1/s) of the distance) wi
 bone scaled by 1/s; image-plane quantities and proportions are unaffected.
 
 The depth ("height") extent of each segment cannot be seen in a fronto-parallel frame,
-so it follows the width scale; 16 of the 24 shape parameters are searched (length and
-width of the eight segments).
+so it follows the width scale, and the left and right arm share their scales (people are
+symmetric to a few per cent, and tying them halves the noise): 10 of the 24 shape
+parameters are searched (length and width of chest, head, upper arm, forearm, hand).
+
+Shape adjustment compares the three classes, as pose alignment does
+(``shape_classes="labels"``).  ``"silhouette"`` merges arms and clothes, so that the
+sleeve border (which differs between garments; the model's is fixed) cannot pull the
+elbow; at the true pose it removed a 13-30 % overestimate of the upper arms, but over
+the whole calibration it was no better (``experiments/calibration.py``: 6.6 % mean
+length error against 6.2 %), so it is an option.  What F cannot tell: where the elbow
+lies along a nearly straight arm, where the wrist lies between forearm and hand (one
+skin blob), the trunk's length to the hidden vl5, and any segment whose far end is
+outside the frame (reported in ``joints_outside_frame``, with a warning).
 """
 
 from __future__ import annotations
@@ -33,12 +44,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .body import ANGLE_INDEX, HEAD, N_ANGLES, N_SEGMENTS, default_shape, forward_kinematics, shape_to_xyz_scale
+from .body import ANGLE_INDEX, ARMS, CLOTHES, HEAD, N_ANGLES, N_SEGMENTS, default_shape, forward_kinematics, shape_to_xyz_scale
 from .camera import Camera
 from .mesh import BodyModel
 from .observation import Observation
 from .optim.simplex import BoundedNelderMead, initial_simplex, minimise
-from .register import RegistrationConfig, pack, search_box, unpack
+from .register import RegistrationConfig, arm_proposals, pack, search_box, unpack
 
 
 class CalibrationError(ValueError):
@@ -58,6 +69,20 @@ class CalibrationConfig:
     shape_min: float = 0.75
     shape_max: float = 1.30
     adjust_shape: bool = True
+    #: shape search then pose alignment, this many times
+    shape_rounds: int = 1
+    #: search the pose together with the shape (33 parameters) in the shape step
+    joint_pose: bool = False
+    #: what the shape step compares: "silhouette" (head / rest of the body) or
+    #: "labels" (head / arms / clothes, as pose alignment)
+    shape_classes: str = "labels"
+    #: poses per arm tried before the pose simplex (a low-discrepancy set over the arm's
+    #: four Table 2-1 angles; 0: start from the initial arm pose only).  Off by default:
+    #: on first frames with the elbows bent, 256 proposals cut the elbow and wrist error
+    #: (relative to the shoulders) from 160-196 to 117-172 mm, but on the gestures' first
+    #: frames (arms hanging) they chose arms bent in depth, 99-164 mm off (in a run that
+    #: also had the neck and a longer trunk in the model)
+    arm_proposals: int = 0
     #: initial arm pose (slightly abducted, elbows a little flexed), degrees
     start_abduct_deg: float = 15.0
     start_elbow_deg: float = -10.0
@@ -82,12 +107,148 @@ def _head_centre_cam(model: BodyModel, angles, translation, shape):
     return kin.R_cam_segment[1] @ local + kin.t_cam_segment_mm[1]
 
 
+#: which of the five searched (length, width) pairs each of the eight segments takes:
+#: chest, head, upper arm, forearm, hand (the right arm shares the left's)
+_SHAPE_GROUP = np.array([0, 1, 2, 3, 4, 2, 3, 4])
+N_SHAPE_PARAMS = 2 * 5
+
+
 def _normalise_shape(lw: jnp.ndarray) -> jnp.ndarray:
-    """(16,) searched (length, width) scales -> (8, 3) shape with geometric-mean length 1."""
-    lw = lw.reshape(N_SEGMENTS, 2)
+    """(10,) searched (length, width) scales -> (8, 3) shape with geometric-mean length 1."""
+    lw = jnp.asarray(lw).reshape(5, 2)[_SHAPE_GROUP]
     length = lw[:, 0] / jnp.exp(jnp.mean(jnp.log(lw[:, 0])))
     width = lw[:, 1]
     return jnp.stack([length, width, width], axis=-1)
+
+
+def joints_outside_frame(angles, translation, shape, camera: Camera) -> list[str]:
+    """Names of the arm joints (elbows, wrists) that project outside the image."""
+    from .body import JOINT_NAMES, joints_cam_mm
+
+    j = np.asarray(joints_cam_mm(jnp.asarray(angles, jnp.float32), jnp.asarray(translation, jnp.float32),
+                                 jnp.asarray(shape, jnp.float32)))
+    uv, _ = camera.project_np(j)
+    out = []
+    for name in ("l_elbow", "l_wrist", "r_elbow", "r_wrist"):
+        u, v = uv[JOINT_NAMES.index(name)]
+        if not (0 <= u < camera.width and 0 <= v < camera.height):
+            out.append(name)
+    return out
+
+
+_SILHOUETTE_MODELS: list = []
+
+
+def silhouette_model(model: BodyModel) -> BodyModel:
+    """``model`` with its arm faces labelled clothes: renders head / body silhouettes
+    (cached per model, so the shape search compiles once per model)."""
+    import equinox as eqx
+
+    for m, s in _SILHOUETTE_MODELS:
+        if m is model:
+            return s
+    fc = np.where(np.asarray(model.face_class) == ARMS, CLOTHES, model.face_class).astype(np.int32)
+    s = eqx.tree_at(lambda m: m.face_class, model, fc)
+    _SILHOUETTE_MODELS[:] = ([(model, s)] + _SILHOUETTE_MODELS)[:4]
+    return s
+
+
+def silhouette_observation(observation: Observation) -> Observation:
+    """The observation with arms merged into clothes (head / body silhouettes)."""
+    import equinox as eqx
+
+    labels = jnp.asarray(observation.labels)
+    return eqx.tree_at(lambda o: o.labels, observation, jnp.where(labels == ARMS, CLOTHES, labels).astype(labels.dtype))
+
+
+_STEPS: dict = {}
+
+
+def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc):
+    """The compiled pose-alignment and shape-search programs, cached per (model, camera,
+    config, render config): the observation is an argument, so a second calibration
+    with the same camera (the next sequence, the next subject) does not recompile."""
+    from .costs import evaluate_prepared
+    from .track import _camera_key
+
+    key = (id(model), _camera_key(camera), config, rc)
+    if key in _STEPS:
+        return _STEPS[key][1]
+    reg = RegistrationConfig(translation_box_mm=150.0)
+    factors = jnp.asarray(config.restart_factors, jnp.float32)
+
+    def restarted(fn, x0, base_step, lower, upper, iters, obs):
+        """Nelder-Mead restarted around its best vertex with each of the step factors."""
+        def one(x, factor):
+            verts = initial_simplex(x[None], factor * base_step, lower, upper)
+            sol = minimise(fn, verts, lower, upper, obs, max_iters=iters, solver=BoundedNelderMead(rtol=1e-6))
+            return sol.x[0], sol.value[0]
+
+        x, values = jax.lax.scan(one, x0, factors)
+        return x, values[-1]
+
+    def seed_arms(a, t, shape_, obs):
+        """Per arm, the best by F of the current angles and ``arm_proposals`` fixed
+        poses spread over Table 2-1 (the subject's arms may be bent any way)."""
+        if not config.arm_proposals:
+            return a
+        for side in (0, 1):
+            cand = jnp.concatenate([a[None], arm_proposals(a, config.arm_proposals)[side]])
+            F = evaluate_prepared(cand, t, obs, model=model, camera=camera, shape=shape_, config=rc)[0]
+            a = cand[jnp.argmin(F)]
+        return a
+
+    def align(a_init, t_init, shape_, obs):
+        lower, upper = search_box(t_init, reg)
+        a_init = seed_arms(a_init, t_init, shape_, obs)
+        q0 = jnp.clip(pack(a_init, t_init), lower, upper)
+
+        def fn(points, o):
+            a, t = unpack(points)
+            return evaluate_prepared(a, t, o, model=model, camera=camera, shape=shape_, config=rc)[0]
+
+        q, value = restarted(fn, q0, jnp.asarray(reg.base_step, jnp.float32), lower, upper, config.pose_iters, obs)
+        return unpack(q), value
+
+    if config.shape_classes not in ("silhouette", "labels"):
+        raise ValueError(f"CalibrationConfig.shape_classes must be 'silhouette' or 'labels', got {config.shape_classes!r}")
+    sil_model = silhouette_model(model) if config.shape_classes == "silhouette" else model
+    lo = jnp.full(N_SHAPE_PARAMS, config.shape_min, jnp.float32)
+    hi = jnp.full(N_SHAPE_PARAMS, config.shape_max, jnp.float32)
+
+    def shape_search(a1, t1, sil_obs):
+        """The 10 shape scales, and with ``joint_pose`` the pose too (the arms' angles
+        were aligned to the default shoulders and lengths: holding them fixed holds the
+        shape near the default), minimising the silhouette F.  Returns (lw, a, t)."""
+        if not config.joint_pose:
+            def cost(points, o):
+                def one(lw):
+                    return evaluate_prepared(a1[None], t1[None], o, model=sil_model, camera=camera,
+                                             shape=_normalise_shape(lw), config=rc)[0][0]
+                return jax.vmap(one)(points)
+
+            x, _ = restarted(cost, jnp.ones(N_SHAPE_PARAMS, jnp.float32),
+                             jnp.full(N_SHAPE_PARAMS, 0.06, jnp.float32), lo, hi, config.shape_iters, sil_obs)
+            return x, a1, t1
+        p_lo, p_hi = search_box(t1, reg)
+        lower, upper = jnp.concatenate([lo, p_lo]), jnp.concatenate([hi, p_hi])
+        x0 = jnp.clip(jnp.concatenate([jnp.ones(N_SHAPE_PARAMS, jnp.float32), pack(a1, t1)]), lower, upper)
+        step = jnp.concatenate([jnp.full(N_SHAPE_PARAMS, 0.06, jnp.float32), 0.5 * jnp.asarray(reg.base_step, jnp.float32)])
+
+        def cost(points, o):
+            def one(x):
+                a, t = unpack(x[N_SHAPE_PARAMS:])
+                return evaluate_prepared(a[None], t[None], o, model=sil_model, camera=camera,
+                                         shape=_normalise_shape(x[:N_SHAPE_PARAMS]), config=rc)[0][0]
+            return jax.vmap(one)(points)
+
+        x, _ = restarted(cost, x0, step, lower, upper, config.shape_iters, sil_obs)
+        a, t = unpack(x[N_SHAPE_PARAMS:])
+        return x[:N_SHAPE_PARAMS], a, t
+
+    fns = (jax.jit(align), jax.jit(shape_search))
+    _STEPS[key] = (model, fns)
+    return fns
 
 
 def calibrate(
@@ -102,7 +263,7 @@ def calibrate(
     """Fit translation, pose and (unless ``shape`` is given) shape to the first frame.
 
     Returns ``(shape (8, 3), (angles (20,), translation (3,)), report dict)``."""
-    from .costs import evaluate_poses, evaluate_prepared, prepare_observation
+    from .costs import evaluate_poses, prepare_observation
     from .render import RenderConfig
 
     rc = render_config or RenderConfig()
@@ -142,53 +303,28 @@ def calibrate(
     kf = int(np.argmin(np.asarray(Ff)))
     t0 = jnp.asarray(trans_f[kf], jnp.float32)
 
-    reg = RegistrationConfig(translation_box_mm=150.0)
-
-    factors = jnp.asarray(config.restart_factors, jnp.float32)
-
-    def restarted(fn, x0, base_step, lower, upper, iters):
-        def one(x, factor):
-            verts = initial_simplex(x[None], factor * base_step, lower, upper)
-            sol = minimise(fn, verts, lower, upper, prepared, max_iters=iters, solver=BoundedNelderMead(rtol=1e-6))
-            return sol.x[0], sol.value[0]
-
-        x, values = jax.lax.scan(one, x0, factors)
-        return x, values[-1]
-
-    def align(a_init, t_init, shape_):
-        lower, upper = search_box(t_init, reg)
-        q0 = jnp.clip(pack(a_init, t_init), lower, upper)
-
-        def fn(points, obs):
-            a, t = unpack(points)
-            return evaluate_prepared(a, t, obs, model=model, camera=camera, shape=shape_, config=rc)[0]
-
-        q, value = restarted(fn, q0, jnp.asarray(reg.base_step, jnp.float32), lower, upper, config.pose_iters)
-        return unpack(q), value
-
-    align_j = jax.jit(align)
-    (a1, t1), F1 = align_j(a0, t0, shp)
+    align_j, shape_j = _calibration_steps(model, camera, config, rc)
+    (a1, t1), F1 = align_j(a0, t0, shp, prepared)
     F1 = float(F1)
 
     F2 = F1
     if config.adjust_shape and not known_shape:
-        def shape_cost(points, obs):
-            def one(lw):
-                s = _normalise_shape(lw)
-                return evaluate_prepared(a1[None], t1[None], obs, model=model, camera=camera, shape=s, config=rc)[0][0]
-            return jax.vmap(one)(points)
-
-        lo = jnp.full(2 * N_SEGMENTS, config.shape_min, jnp.float32)
-        hi = jnp.full(2 * N_SEGMENTS, config.shape_max, jnp.float32)
-        lw, _ = jax.jit(lambda x0: restarted(shape_cost, x0, jnp.full(2 * N_SEGMENTS, 0.06, jnp.float32), lo, hi,
-                                             config.shape_iters))(jnp.ones(2 * N_SEGMENTS, jnp.float32))
-        shp = _normalise_shape(lw)
-        (a1, t1), F2 = align_j(a1, t1, shp)
+        sil_prepared = prepare_observation(silhouette_observation(observation) if config.shape_classes == "silhouette"
+                                           else observation)
+        for _ in range(config.shape_rounds):
+            lw, a1, t1 = shape_j(a1, t1, sil_prepared)
+            shp = _normalise_shape(lw)
+            (a1, t1), F2 = align_j(a1, t1, shp, prepared)
         F2 = float(F2)
 
+    outside = joints_outside_frame(a1, t1, shp, camera)
     report = dict(head_centroid_px=uv_head.tolist(), depth_mm=float(t1[2]), coarse_depth_mm=float(trans_f[kf][2]),
                   residual_after_translation=float(np.asarray(Ff)[kf]), residual_after_pose=F1,
-                  residual_final=F2, shape=np.asarray(shp).tolist())
+                  residual_final=F2, shape=np.asarray(shp).tolist(), joints_outside_frame=outside)
+    if outside and not known_shape:
+        warnings.warn(f"calibration: {', '.join(outside)} outside the first frame; the lengths of the segments beyond "
+                      "them are not observed (they follow the rest of the body); step back from the camera or "
+                      "pass a known shape", RuntimeWarning, stacklevel=2)
     if F2 > config.warn_residual:
         warnings.warn(f"calibration residual F = {F2:.2f} is high: the first frame may not be fronto-parallel or "
                       "an arm may cross the body; tracking may start from a wrong pose", RuntimeWarning, stacklevel=2)

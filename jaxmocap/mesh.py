@@ -41,6 +41,13 @@ class MeshConfig:
 
     triangles_per_segment: int = 64
     sleeve_fraction: float = 0.35
+    #: the head segment includes the neck down to the top of the chest (the convex hull
+    #: of head and neck, so the segment stays one convex piece for the rasterizer).  Off
+    #: by default: with it and a longer trunk the region tracker was worse on the avatar's
+    #: raising arms (3-D 225 against 150 mm, 2-D 6.0 against 3.5 px over 80 frames; the
+    #: trunk alone: 167 mm, 5.3 px), and calibration no better (README, Calibration); the
+    #: avatar's shirt reaches higher up the neck than the model's chest top
+    neck: bool = False
 
 
 def _capsule(n_around: int, y_top: float, y_bottom: float, rx: float, rz: float, cap_mm: float,
@@ -74,6 +81,30 @@ def _ellipsoid(n: int, centre, radii) -> trimesh.Trimesh:
     return m
 
 
+def _head_and_neck(n: int, p: Proportions, neck: bool) -> trimesh.Trimesh:
+    """The head ellipsoid, or the convex hull of it and the neck's bottom ring.
+
+    The neck ends at the top of the chest (so that neither is painted over the other in
+    the rest pose).  A hull, not a union: the rasterizer fills
+    each single-class segment as one convex polygon; the hull's extra area is the
+    small wedge between the jaw and the neck."""
+    head = _ellipsoid(n, (0.0, p.head_centre_height, 10.0), (p.head_half_width, p.head_half_height, p.head_half_depth))
+    if not neck:
+        return head
+    # the neck ends at the chest's apex: lower, and the two would overlap, where the
+    # rasterizer's per-segment painter's order and a per-triangle z-buffer disagree
+    y_bottom = p.chest_length - p.skullbase_height  # in the head's (skullbase) frame
+    top_of_neck = p.head_centre_height - p.head_half_height
+    if y_bottom >= top_of_neck:
+        return head
+    k = max(8, 2 * n)
+    t = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+    ring = np.stack([p.neck_half_width * np.cos(t), np.full(k, y_bottom), 10.0 + p.neck_half_depth * np.sin(t)], 1)
+    hull = trimesh.convex.convex_hull(np.concatenate([np.asarray(head.vertices), ring]))
+    hull.fix_normals()
+    return hull
+
+
 def segment_meshes(proportions: Proportions = Proportions(), config: MeshConfig = MeshConfig()) -> list[trimesh.Trimesh]:
     """The eight rest meshes, in SEGMENT_NAMES order, each in its joint's body frame."""
     p = proportions
@@ -83,7 +114,7 @@ def segment_meshes(proportions: Proportions = Proportions(), config: MeshConfig 
     n_cyl = max(2, round(t / (2 * n_around)) - 3)
     n_ell = max(4, round(math.sqrt(t / 3.0)))
     chest = _capsule(n_around, p.chest_length, -p.chest_below_vl5, p.chest_half_width, p.chest_half_depth, 70.0, n_cyl)
-    head = _ellipsoid(n_ell, (0.0, p.head_centre_height, 10.0), (p.head_half_width, p.head_half_height, p.head_half_depth))
+    head = _head_and_neck(n_ell, p, config.neck)
     r_up = p.upper_arm_radius
     sleeve_y = -config.sleeve_fraction * p.upper_arm_length
     upper = _capsule(n_around, r_up * 0.6, -p.upper_arm_length + 0.3 * r_up, r_up, r_up, r_up, n_cyl, (sleeve_y,))

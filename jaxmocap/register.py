@@ -225,7 +225,7 @@ def gradient_refine(q0, obs, lower, upper, *, model, camera, shape, cfg: Gradien
     return to_q(z)
 
 
-def _arm_proposals(a, n):
+def arm_proposals(a, n):
     """Per arm, ``n`` poses with that arm's four angles from a fixed Halton set over
     Table 2-1 (the same every frame), the rest of ``a`` kept."""
     from .jumps import ARM_ANGLES
@@ -258,7 +258,7 @@ def _best_jump(q, obs, lower, upper, model, camera, shape, cfg, render_config):
     if cfg.kinematic_jumps:
         cand.append(kinematic_jumps(a, t, shape, model.proportions))
     if cfg.arm_proposals:
-        cand.extend(_arm_proposals(a, cfg.arm_proposals))
+        cand.extend(arm_proposals(a, cfg.arm_proposals))
     cand = jnp.concatenate(cand)
     cand = jnp.clip(pack(cand, jnp.broadcast_to(t, (cand.shape[0], 3))), lower, upper)
     region, _, _ = make_cost_fns(model, camera, shape, render_config)

@@ -1,0 +1,157 @@
+"""jaxmocap.calibrate: first-frame calibration (thesis 3.3), its helpers and input checks."""
+
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmocap as jm
+from jaxmocap.calibrate import (
+    CalibrationConfig,
+    CalibrationError,
+    _normalise_shape,
+    calibrate,
+    joints_outside_frame,
+    silhouette_model,
+    silhouette_observation,
+)
+from jaxmocap.synth import make_sequence
+
+QUICK = CalibrationConfig(pose_iters=40, shape_iters=40, restart_factors=(1.0,), depth_steps=23)
+
+
+def _obs(labels):
+    return jm.observation_from_class_map(np.asarray(labels, np.int32))
+
+
+def test_empty_frame_is_a_clear_error():
+    cam = jm.Camera.default()
+    with pytest.raises(CalibrationError, match="nobody found"):
+        calibrate(_obs(np.zeros((cam.height, cam.width))), camera=cam, model=jm.default_model())
+
+
+def test_frame_without_a_head_is_a_clear_error():
+    cam = jm.Camera.default()
+    labels = np.zeros((cam.height, cam.width))
+    labels[40:100, 50:110] = jm.CLOTHES
+    with pytest.raises(CalibrationError, match="no head found"):
+        calibrate(_obs(labels), camera=cam, model=jm.default_model())
+
+
+def test_shape_search_is_symmetric_and_keeps_the_size_prior():
+    lw = jnp.asarray([1.1, 0.9, 0.8, 1.2, 1.25, 1.0, 0.95, 1.05, 1.3, 0.8])
+    s = np.asarray(_normalise_shape(lw))
+    assert s.shape == (8, 3)
+    np.testing.assert_allclose(s[2:5], s[5:8])  # left arm == right arm
+    assert np.exp(np.mean(np.log(s[:, 0]))) == pytest.approx(1.0, rel=1e-5)  # overall size from the prior
+    np.testing.assert_allclose(s[:, 1], s[:, 2])  # depth follows width
+    # length ratios between segments are kept
+    assert s[2, 0] / s[0, 0] == pytest.approx(1.25 / 1.1, rel=1e-5)
+
+
+def test_silhouette_model_merges_arms_into_clothes():
+    model = jm.default_model()
+    sil = silhouette_model(model)
+    assert silhouette_model(model) is sil  # cached: the shape search compiles once
+    fc, sc = np.asarray(model.face_class), np.asarray(sil.face_class)
+    assert (fc == jm.ARMS).any() and not (sc == jm.ARMS).any()
+    np.testing.assert_array_equal(sc[fc == jm.HEAD], jm.HEAD)
+    np.testing.assert_array_equal(sc[fc != jm.HEAD], jm.CLOTHES)
+    labels = np.array([[0, 1, 2, 3]] * 2)
+    merged = np.asarray(silhouette_observation(_obs(labels)).labels)
+    np.testing.assert_array_equal(merged, [[0, 1, 3, 3]] * 2)
+
+
+def test_model_with_a_neck_down_to_the_chest():
+    # MeshConfig(neck=True): the head segment reaches down to the top of the chest
+    p = jm.Proportions()
+    with_neck = jm.BodyModel.build(config=jm.MeshConfig(neck=True)).segment_trimesh(1)
+    without = jm.default_model().segment_trimesh(1)
+    assert with_neck.is_convex and with_neck.is_watertight
+    assert without.bounds[0, 1] > -40.0  # the bare head ends near skullbase
+    assert with_neck.bounds[0, 1] == pytest.approx(-(p.skullbase_height - p.chest_length), abs=1e-3)  # the chest's top
+    assert with_neck.bounds[0, 1] > -(p.skullbase_height - p.shoulder_height)  # above the shoulder line
+
+
+def test_joints_outside_frame_names_the_cut_joints():
+    cam = jm.Camera.default()
+    near = make_sequence("raising_arms", seed=3, n_frames=1, distance_mm=1000.0)
+    far = make_sequence("raising_arms", seed=3, n_frames=1, distance_mm=2000.0)
+    shape = np.ones((8, 3))
+    out_near = joints_outside_frame(near.angles[0], near.translation[0], shape, cam)
+    assert {"l_wrist", "r_wrist"} <= set(out_near)  # arms hanging at 1 m with a 55 degree lens
+    assert joints_outside_frame(far.angles[0], far.translation[0], shape, cam) == []
+
+
+def test_quick_calibration_finds_the_depth_and_reports():
+    # a smoke test of the whole calibration with few iterations on a small frame; its
+    # accuracy is measured by the slow tests below and experiments/calibration.py
+    seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
+    obs = jm.observation_from_class_map(seq.class_maps[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # few iterations: a high residual
+        shape, (a, t), report = calibrate(obs, camera=seq.camera, model=jm.default_model(), config=QUICK)
+    assert shape.shape == (8, 3) and a.shape == (20,) and t.shape == (3,)
+    assert jm.within_limits(a[None]).all()
+    np.testing.assert_allclose(shape[2:5], shape[5:8])
+    depth = float(seq.translation[0, 2])
+    assert abs(report["depth_mm"] - depth) < 0.10 * depth  # searched over 0.8-3 m
+    assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
+    assert report["joints_outside_frame"] == []
+
+
+def test_known_shape_skips_the_shape_search():
+    seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1500.0)
+    obs = jm.observation_from_class_map(seq.class_maps[0])
+    known = np.full((8, 3), 0.97)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        shape, _, report = calibrate(obs, camera=seq.camera, model=jm.default_model(), shape=known, config=QUICK)
+    np.testing.assert_allclose(shape, known)
+    assert report["residual_final"] == report["residual_after_pose"]
+
+
+# ---------------------------------------------------------------------------
+# Accuracy on synthetic subjects (slow: about 2 minutes, mostly compilation)
+# ---------------------------------------------------------------------------
+
+CASES = [(s, d) for s in range(3) for d in (1000.0, 1500.0, 2000.0)]
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from calibration import run_one
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return [run_one(s, d, "ideal", (160, 120)) for s, d in CASES]
+
+
+@pytest.mark.slow
+def test_calibration_accuracy_does_not_regress(calibrated):
+    # what the calibration reaches today (README, Calibration), with some margin: a guard
+    # against regressions, not the issue's targets (next test)
+    depth_ok = [abs(r["depth_err_pct"]) <= 5.0 for r in calibrated]
+    assert sum(depth_ok) >= 6, [round(r["depth_err_pct"], 1) for r in calibrated]
+    lengths = np.array([list(r["length_err_pct"].values()) for r in calibrated])
+    assert np.abs(lengths).mean() <= 9.0, lengths.round(1)
+    arms = np.array([r["arm_err_rel_shoulders_mm"] for r in calibrated])
+    assert np.median(arms) <= 70.0, arms.round(0)
+    # the search fits the frame at least as well as the true pose does with the default shape
+    for r in calibrated:
+        assert r["residual"] <= r["F_true_pose_default_shape"], r
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 5 is open: segment lengths 6-9% off on average, elbows and wrists "
+                                       "30-130 mm off relative to the shoulders (README, Calibration)")
+def test_calibration_meets_the_issue_tolerances(calibrated):
+    for r in calibrated:
+        assert max(abs(v) for v in r["length_err_pct"].values()) <= 5.0, r["length_err_pct"]
+        assert r["arm_err_rel_shoulders_mm"] <= 30.0, r["arm_err_rel_shoulders_mm"]
+        assert abs(r["depth_err_pct"]) <= 5.0
