@@ -90,6 +90,20 @@ class CalibrationConfig:
     #: or an arm crosses the body)
     warn_residual: float = 0.35
 
+    def __post_init__(self):
+        if self.shape_classes not in ("silhouette", "labels"):
+            raise ValueError(f"CalibrationConfig.shape_classes must be 'silhouette' or 'labels', "
+                             f"got {self.shape_classes!r}")
+        if not (self.depth_min_mm < self.depth_max_mm and self.depth_steps >= 2):
+            raise ValueError("CalibrationConfig needs depth_min_mm < depth_max_mm and depth_steps >= 2")
+        if not (0.0 < self.shape_min < 1.0 < self.shape_max):
+            raise ValueError("CalibrationConfig needs 0 < shape_min < 1 < shape_max")
+        if self.pose_iters < 1 or self.shape_iters < 1 or self.shape_rounds < 1 or not self.restart_factors:
+            raise ValueError("CalibrationConfig needs pose_iters, shape_iters and shape_rounds >= 1 and at least "
+                             "one restart factor")
+        if self.arm_proposals < 0:
+            raise ValueError("CalibrationConfig.arm_proposals must be >= 0")
+
 
 def _start_angles(cfg: CalibrationConfig) -> np.ndarray:
     a = np.zeros(N_ANGLES)
@@ -210,8 +224,6 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
         q, value = restarted(fn, q0, jnp.asarray(reg.base_step, jnp.float32), lower, upper, config.pose_iters, obs)
         return unpack(q), value
 
-    if config.shape_classes not in ("silhouette", "labels"):
-        raise ValueError(f"CalibrationConfig.shape_classes must be 'silhouette' or 'labels', got {config.shape_classes!r}")
     sil_model = silhouette_model(model) if config.shape_classes == "silhouette" else model
     lo = jnp.full(N_SHAPE_PARAMS, config.shape_min, jnp.float32)
     hi = jnp.full(N_SHAPE_PARAMS, config.shape_max, jnp.float32)

@@ -101,6 +101,33 @@ def test_quick_calibration_finds_the_depth_and_reports():
     assert report["joints_outside_frame"] == []
 
 
+def test_config_rejects_bad_settings():
+    import dataclasses
+
+    for bad in (dict(shape_classes="edges"), dict(depth_min_mm=3000.0), dict(shape_min=1.1), dict(shape_rounds=0),
+                dict(arm_proposals=-1), dict(restart_factors=())):
+        with pytest.raises(ValueError, match="CalibrationConfig"):
+            dataclasses.replace(CalibrationConfig(), **bad)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("options", [dict(shape_classes="silhouette"), dict(joint_pose=True),
+                                     dict(arm_proposals=16), dict(shape_rounds=2)])
+def test_calibration_options_run_and_keep_the_contract(options):
+    import dataclasses
+
+    seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
+    obs = jm.observation_from_class_map(seq.class_maps[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        shape, (a, t), report = calibrate(obs, camera=seq.camera, model=jm.default_model(),
+                                          config=dataclasses.replace(QUICK, **options))
+    assert jm.within_limits(a[None]).all() and np.isfinite(t).all()
+    np.testing.assert_allclose(shape[2:5], shape[5:8])
+    assert np.exp(np.mean(np.log(shape[:, 0]))) == pytest.approx(1.0, rel=1e-4)
+    assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
+
+
 def test_known_shape_skips_the_shape_search():
     seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1500.0)
     obs = jm.observation_from_class_map(seq.class_maps[0])
