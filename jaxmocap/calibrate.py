@@ -27,9 +27,10 @@ parameters are searched (length and width of chest, head, upper arm, forearm, ha
 Shape adjustment compares the three classes, as pose alignment does
 (``shape_classes="labels"``).  ``"silhouette"`` merges arms and clothes, so that the
 sleeve border (which differs between garments; the model's is fixed) cannot pull the
-elbow; at the true pose it removed a 13-30 % overestimate of the upper arms, but over
-the whole calibration it was no better (``experiments/calibration.py``: 6.6 % mean
-length error against 6.2 %), so it is an option.  What F cannot tell: where the elbow
+elbow (a shape search at the true pose put the upper arms -5 to +32 % off with three
+classes, -7 % with silhouettes), but over the whole calibration it was no better
+(``experiments/calibration.py``: 6.6 % mean length error against 6.2 %), so it is an
+option.  What F cannot tell: where the elbow
 lies along a nearly straight arm, where the wrist lies between forearm and hand (one
 skin blob), the trunk's length to the hidden vl5, and any segment whose far end is
 outside the frame (reported in ``joints_outside_frame``, with a warning).
