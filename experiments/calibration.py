@@ -24,6 +24,7 @@ Writes ``results/calibration/calibration.json`` and prints the table.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -33,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxmocap as jm
-from jaxmocap.calibrate import calibrate
+from jaxmocap.calibrate import CalibrationConfig, calibrate
 
 SEGMENTS = {
     "l_upper_arm": ("l_shoulder", "l_elbow"),
@@ -109,8 +110,6 @@ def bent_first_frame(seq, subject, rng):
 
 
 def run_one(subject_seed, distance, observations, size, first_pose="gesture", model=None, config=None):
-    from jaxmocap.calibrate import CalibrationConfig
-
     from jaxmocap.synth import AvatarSubject, make_sequence
 
     subject = AvatarSubject.random(subject_seed) if subject_seed >= 0 else AvatarSubject()
@@ -169,10 +168,6 @@ def main(argv=None):
     ap.add_argument("--neck", action="store_true", help="calibrate a model with a neck (MeshConfig(neck=True))")
     ap.add_argument("--out", default="results/calibration")
     args = ap.parse_args(argv)
-    import dataclasses
-
-    from jaxmocap.calibrate import CalibrationConfig
-
     config = CalibrationConfig(**json.loads(args.config))
     if args.arm_proposals is not None:
         config = dataclasses.replace(config, arm_proposals=args.arm_proposals)

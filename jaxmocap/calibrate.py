@@ -45,7 +45,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .body import ANGLE_INDEX, ARMS, CLOTHES, HEAD, N_ANGLES, N_SEGMENTS, default_shape, forward_kinematics, shape_to_xyz_scale
+from .body import (ANGLE_INDEX, ARMS, CLOTHES, HEAD, JOINT_INDEX, N_ANGLES, default_shape,
+                   forward_kinematics, joints_cam_mm, shape_to_xyz_scale)
 from .camera import Camera
 from .mesh import BodyModel
 from .observation import Observation
@@ -138,14 +139,12 @@ def _normalise_shape(lw: jnp.ndarray) -> jnp.ndarray:
 
 def joints_outside_frame(angles, translation, shape, camera: Camera) -> list[str]:
     """Names of the arm joints (elbows, wrists) that project outside the image."""
-    from .body import JOINT_NAMES, joints_cam_mm
-
     j = np.asarray(joints_cam_mm(jnp.asarray(angles, jnp.float32), jnp.asarray(translation, jnp.float32),
                                  jnp.asarray(shape, jnp.float32)))
     uv, _ = camera.project_np(j)
     out = []
     for name in ("l_elbow", "l_wrist", "r_elbow", "r_wrist"):
-        u, v = uv[JOINT_NAMES.index(name)]
+        u, v = uv[JOINT_INDEX[name]]
         if not (0 <= u < camera.width and 0 <= v < camera.height):
             out.append(name)
     return out
@@ -225,39 +224,39 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
         q, value = restarted(fn, q0, jnp.asarray(reg.base_step, jnp.float32), lower, upper, config.pose_iters, obs)
         return unpack(q), value
 
-    sil_model = silhouette_model(model) if config.shape_classes == "silhouette" else model
+    shape_model = silhouette_model(model) if config.shape_classes == "silhouette" else model
     lo = jnp.full(N_SHAPE_PARAMS, config.shape_min, jnp.float32)
     hi = jnp.full(N_SHAPE_PARAMS, config.shape_max, jnp.float32)
+    shape_step = jnp.full(N_SHAPE_PARAMS, 0.06, jnp.float32)
 
-    def shape_search(a1, t1, sil_obs):
+    def shape_search(a1, t1, shape_obs):
         """The 10 shape scales, and with ``joint_pose`` the pose too (the arms' angles
         were aligned to the default shoulders and lengths: holding them fixed holds the
-        shape near the default), minimising the silhouette F.  Returns (lw, a, t)."""
-        if not config.joint_pose:
-            def cost(points, o):
-                def one(lw):
-                    return evaluate_prepared(a1[None], t1[None], o, model=sil_model, camera=camera,
-                                             shape=_normalise_shape(lw), config=rc)[0][0]
-                return jax.vmap(one)(points)
+        shape near the default), minimising F over ``shape_classes``.  Returns (lw, a, t)."""
+        x0 = jnp.ones(N_SHAPE_PARAMS, jnp.float32)
+        if config.joint_pose:
+            p_lo, p_hi = search_box(t1, reg)
+            lower, upper = jnp.concatenate([lo, p_lo]), jnp.concatenate([hi, p_hi])
+            x0 = jnp.clip(jnp.concatenate([x0, pack(a1, t1)]), lower, upper)
+            step = jnp.concatenate([shape_step, 0.5 * jnp.asarray(reg.base_step, jnp.float32)])
 
-            x, _ = restarted(cost, jnp.ones(N_SHAPE_PARAMS, jnp.float32),
-                             jnp.full(N_SHAPE_PARAMS, 0.06, jnp.float32), lo, hi, config.shape_iters, sil_obs)
-            return x, a1, t1
-        p_lo, p_hi = search_box(t1, reg)
-        lower, upper = jnp.concatenate([lo, p_lo]), jnp.concatenate([hi, p_hi])
-        x0 = jnp.clip(jnp.concatenate([jnp.ones(N_SHAPE_PARAMS, jnp.float32), pack(a1, t1)]), lower, upper)
-        step = jnp.concatenate([jnp.full(N_SHAPE_PARAMS, 0.06, jnp.float32), 0.5 * jnp.asarray(reg.base_step, jnp.float32)])
+            def decode(x):
+                return (x[:N_SHAPE_PARAMS],) + tuple(unpack(x[N_SHAPE_PARAMS:]))
+        else:
+            lower, upper, step = lo, hi, shape_step
+
+            def decode(x):
+                return x, a1, t1
 
         def cost(points, o):
             def one(x):
-                a, t = unpack(x[N_SHAPE_PARAMS:])
-                return evaluate_prepared(a[None], t[None], o, model=sil_model, camera=camera,
-                                         shape=_normalise_shape(x[:N_SHAPE_PARAMS]), config=rc)[0][0]
+                lw, a, t = decode(x)
+                return evaluate_prepared(a[None], t[None], o, model=shape_model, camera=camera,
+                                         shape=_normalise_shape(lw), config=rc)[0][0]
             return jax.vmap(one)(points)
 
-        x, _ = restarted(cost, x0, step, lower, upper, config.shape_iters, sil_obs)
-        a, t = unpack(x[N_SHAPE_PARAMS:])
-        return x[:N_SHAPE_PARAMS], a, t
+        x, _ = restarted(cost, x0, step, lower, upper, config.shape_iters, shape_obs)
+        return decode(x)
 
     fns = (jax.jit(align), jax.jit(shape_search))
     _STEPS[key] = (model, fns)
@@ -322,10 +321,10 @@ def calibrate(
 
     F2 = F1
     if config.adjust_shape and not known_shape:
-        sil_prepared = prepare_observation(silhouette_observation(observation) if config.shape_classes == "silhouette"
-                                           else observation)
+        shape_prepared = prepare_observation(silhouette_observation(observation)
+                                             if config.shape_classes == "silhouette" else observation)
         for _ in range(config.shape_rounds):
-            lw, a1, t1 = shape_j(a1, t1, sil_prepared)
+            lw, a1, t1 = shape_j(a1, t1, shape_prepared)
             shp = _normalise_shape(lw)
             (a1, t1), F2 = align_j(a1, t1, shp, prepared)
         F2 = float(F2)

@@ -94,8 +94,8 @@ def _head_and_neck(n: int, p: Proportions, neck: bool) -> trimesh.Trimesh:
     # the neck ends at the chest's apex: lower, and the two would overlap, where the
     # rasterizer's per-segment painter's order and a per-triangle z-buffer disagree
     y_bottom = p.chest_length - p.skullbase_height  # in the head's (skullbase) frame
-    top_of_neck = p.head_centre_height - p.head_half_height
-    if y_bottom >= top_of_neck:
+    head_bottom = p.head_centre_height - p.head_half_height
+    if y_bottom >= head_bottom:
         return head
     k = max(8, 2 * n)
     t = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
