@@ -32,7 +32,6 @@ from jaxmocap.allocation import AllocationCurve, fit_quadratic, quadratic
 from jaxmocap.evaluate import joint_errors
 from jaxmocap.register import RegistrationConfig, pack
 from jaxmocap.render import RenderConfig
-from jaxmocap.track import _camera_key
 
 
 def observations_for(seq, frontend_kind: str):
@@ -108,7 +107,7 @@ def sweep(args, model, rc):
         seq = make_sequence(gesture, seed=0, n_frames=args.frames)
         obs = observations_for(seq, args.frontend)
         cam = seq.camera
-        key = _camera_key(cam)
+        key = cam.cache_key()
         if key not in steps:
             steps[key] = make_batch_step(model, cam, cfg, rc)
         step = steps[key]

@@ -183,9 +183,8 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
     config, render config): the observation is an argument, so a second calibration
     with the same camera (the next sequence, the next subject) does not recompile."""
     from .costs import evaluate_prepared
-    from .track import _camera_key
 
-    key = (id(model), _camera_key(camera), config, rc)
+    key = (id(model), camera.cache_key(), config, rc)
     if key in _STEPS:
         return _STEPS[key][1]
     reg = RegistrationConfig(translation_box_mm=150.0)

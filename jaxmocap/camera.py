@@ -43,6 +43,10 @@ class Camera(eqx.Module):
     def size(self) -> tuple[int, int]:
         return (self.width, self.height)
 
+    def cache_key(self) -> tuple:
+        """Hashable intrinsics, for caches of programs compiled per camera."""
+        return (self.width, self.height, float(self.fx), float(self.fy), float(self.cx), float(self.cy))
+
     def K(self) -> np.ndarray:
         """3x3 intrinsic matrix (NumPy, for OpenCV)."""
         return np.array([[float(self.fx), 0, float(self.cx)], [0, float(self.fy), float(self.cy)], [0, 0, 1.0]])

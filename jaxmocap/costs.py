@@ -170,7 +170,7 @@ def evaluate_poses(angles, translation, observation, *, model: BodyModel, camera
         angles = angles[None]
     key_m = id(model)
     _MODELS[key_m] = model
-    key_c = (camera.width, camera.height, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy))
+    key_c = camera.cache_key()
     _CAMERAS[key_c] = camera
     return _jitted(key_m, key_c, config)(angles, translation, prepared, None if shape is None else jnp.asarray(shape, jnp.float32))
 

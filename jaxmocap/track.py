@@ -162,10 +162,6 @@ def working_camera(camera: Camera, size) -> Camera:
 _STEPS: dict = {}
 
 
-def _camera_key(camera: Camera):
-    return (camera.width, camera.height, float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy))
-
-
 # Iteration counts are traced, not compiled in: configs that differ only in them share
 # one program (a cap far above any budget; only "step on / off" is structural).
 _ITER_CAP = 1 << 20
@@ -174,7 +170,7 @@ _ITER_CAP = 1 << 20
 def _register_step(model, camera, reg_cfg, render_config):
     canonical = dataclasses.replace(reg_cfg, region_iters=_ITER_CAP if reg_cfg.region_iters > 0 else 0,
                                     edge_iters=_ITER_CAP if reg_cfg.edge_iters > 0 else 0)
-    key = ("register", id(model), _camera_key(camera), canonical, render_config)
+    key = ("register", id(model), camera.cache_key(), canonical, render_config)
     if key not in _STEPS:
         def step(angles, translation, obs, shape, region_budget, edge_budget):
             return register_frame(angles, translation, obs, model=model, camera=camera, shape=shape, cfg=canonical,
@@ -187,7 +183,7 @@ def _register_step(model, camera, reg_cfg, render_config):
 
 
 def _filter_step(model, camera, pf_cfg, reg_cfg, render_config):
-    key = ("filter", id(model), _camera_key(camera), pf_cfg, reg_cfg, render_config)
+    key = ("filter", id(model), camera.cache_key(), pf_cfg, reg_cfg, render_config)
     if key not in _STEPS:
         from .costs import prepare_observation
 

@@ -224,3 +224,10 @@ def test_sequence_roundtrip(tmp_path):
         jm.load_sequence(bad)
     with pytest.raises(ValueError, match="camera is"):
         jm.Sequence(frames=seq.frames, background=seq.background, camera=jm.Camera.from_fov(80, 60), fps=25)
+
+
+def test_camera_cache_key_is_the_intrinsics():
+    a, b = jm.Camera.default(), jm.Camera.from_fov(160, 120, 55.0)
+    assert a.cache_key() == b.cache_key() and hash(a.cache_key()) == hash(b.cache_key())
+    assert a.cache_key() != a.scaled(320, 240).cache_key()
+    assert a.cache_key() == (160, 120, float(a.fx), float(a.fy), float(a.cx), float(a.cy))
