@@ -13,6 +13,12 @@ proportions alone).
     python experiments/calibration.py --first-pose bent --arm-proposals 256
     python experiments/calibration.py --config '{"adjust_shape": false}'   # the default shape
     python experiments/calibration.py --config '{"shape_classes": "silhouette"}' --neck
+    python experiments/calibration.py --observations model --gradient   # no model mismatch, ~9 min
+
+``--observations model`` calibrates the model's own label maps rendered at the subject's
+proportions and true pose (F is 0 there), which leaves the search and the size prior;
+each row also has the depth error the size prior alone implies and the arm error with
+the estimate's overall scale divided out.
 
 Each row also reports F at the true pose with the default shape and with the subject's
 own proportions, and which elbows and wrists fell outside the frame.  The first
@@ -35,6 +41,7 @@ import numpy as np
 
 import jaxmocap as jm
 from jaxmocap.calibrate import CalibrationConfig, calibrate
+from jaxmocap.register import GradientConfig
 
 SEGMENTS = {
     "l_upper_arm": ("l_shoulder", "l_elbow"),
@@ -51,15 +58,26 @@ def lengths(joints):
     return {k: float(np.linalg.norm(joints[ix[a]] - joints[ix[b]])) for k, (a, b) in SEGMENTS.items()}
 
 
-def relative_arm_error(j_est, j_true):
+def relative_arm_error(j_est, j_true, scale=1.0):
+    """Mean distance (mm) of the elbows and wrists relative to their shoulders; with
+    ``scale`` (the estimate's overall size over the truth's) the estimate's offsets are
+    divided by it first: the error left by pose and proportions, without the size prior's."""
     ix = {n: i for i, n in enumerate(jm.JOINT_NAMES)}
     errs = []
     for side in "lr":
         s = ix[f"{side}_shoulder"]
         for j in ("elbow", "wrist"):
             k = ix[f"{side}_{j}"]
-            errs.append(np.linalg.norm((j_est[k] - j_est[s]) - (j_true[k] - j_true[s])))
+            errs.append(np.linalg.norm((j_est[k] - j_est[s]) / scale - (j_true[k] - j_true[s])))
     return float(np.mean(errs))
+
+
+def size_prior_depth_error_pct(subject) -> float:
+    """The depth error (% of the distance) that the size prior alone implies: the
+    calibration keeps the geometric-mean length scale of the eight segments at 1, so a
+    subject whose own is s is placed at distance / s."""
+    s = float(np.exp(np.mean(np.log(subject_shape(subject)[:, 0]))))
+    return 100.0 * (1.0 / s - 1.0)
 
 
 def subject_shape(subject) -> np.ndarray:
@@ -109,22 +127,36 @@ def bent_first_frame(seq, subject, rng):
     return frame, r.class_map, a, np.asarray(kin.joints_cam_mm, np.float64)
 
 
+#: the calibration's gradient refinement as measured (README): 60 BFGS steps, tight tolerances
+GRADIENT_SETTINGS = GradientConfig(max_steps=60, rtol=1e-5, atol=1e-6)
+
+
 def run_one(subject_seed, distance, observations, size, first_pose="gesture", model=None, config=None):
     from jaxmocap.synth import AvatarSubject, make_sequence
 
+    model = jm.default_model() if model is None else model
     subject = AvatarSubject.random(subject_seed) if subject_seed >= 0 else AvatarSubject()
     seq = make_sequence("raising_arms", seed=subject_seed + 100, n_frames=1, width=size[0], height=size[1],
                         subject=subject, distance_mm=distance)
     frame, class_map, angles_true, j_true = seq.frames[0], seq.class_maps[0], seq.angles[0], seq.joints[0]
     if first_pose == "bent":
         frame, class_map, angles_true, j_true = bent_first_frame(seq, subject, np.random.default_rng(subject_seed))
-    if observations == "ideal":
+    if observations == "model":
+        # the model's own rendering at the subject's proportions: the model can take the
+        # subject's shape exactly, so what is left is the search and the size prior
+        from jaxmocap.render import render_labels
+
+        sh = jnp.asarray(subject_shape(subject), jnp.float32)
+        a_, t_ = jnp.asarray(angles_true, jnp.float32), jnp.asarray(seq.translation[0], jnp.float32)
+        obs = jm.observation_from_class_map(np.asarray(render_labels(a_, t_, model=model,
+                                                                     camera=seq.camera, shape=sh)))
+        j_true = np.asarray(jm.joints_cam_mm(a_, t_, sh))
+    elif observations == "ideal":
         obs = jm.observation_from_class_map(class_map)
     else:
         fe = jm.Frontend()
         fe.learn(seq.background, frame)
         obs = fe.observe(frame)
-    model = jm.default_model() if model is None else model
     t = time.perf_counter()
     shape, (a, tr), report = calibrate(obs, camera=seq.camera, model=model, config=config or CalibrationConfig())
     secs = time.perf_counter() - t
@@ -146,9 +178,11 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
         length_err_pct=len_err, proportion_err_pct=prop_err, global_scale=float(scale),
         depth_est_mm=float(tr[2]), depth_true_mm=depth_true, depth_err_mm=float(tr[2] - depth_true),
         depth_err_pct=100.0 * float(tr[2] - depth_true) / depth_true,
-        arm_err_rel_shoulders_mm=relative_arm_error(j_est, j_true), residual=report["residual_final"],
+        arm_err_rel_shoulders_mm=relative_arm_error(j_est, j_true),
+        arm_err_scale_free_mm=relative_arm_error(j_est, j_true, scale),
+        size_prior_depth_err_pct=size_prior_depth_error_pct(subject), residual=report["residual_final"],
         F_true_pose_default_shape=F_true[0], F_true_pose_subject_shape=F_true[1],
-        joints_outside_frame=report["joints_outside_frame"],
+        joints_outside_frame=report["joints_outside_frame"], gradient_refined=report["gradient_refined"],
     )
 
 
@@ -156,8 +190,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--subjects", type=int, default=6)
     ap.add_argument("--distances", default="1000,1250,1500,1750,2000")
-    ap.add_argument("--observations", choices=("ideal", "frontend"), default="ideal",
-                    help="ideal: from the true class maps (calibration alone); frontend: segmented frames")
+    ap.add_argument("--observations", choices=("ideal", "frontend", "model"), default="ideal",
+                    help="ideal: the avatar's true class maps (calibration alone); frontend: segmented frames; "
+                         "model: the model's own label maps at the subject's proportions (no model mismatch)")
     ap.add_argument("--size", default="160x120")
     ap.add_argument("--first-pose", choices=("gesture", "bent"), default="gesture",
                     help="gesture: the gestures' start pose (arms hanging, elbows a little bent towards the camera); "
@@ -165,12 +200,17 @@ def main(argv=None):
     ap.add_argument("--arm-proposals", type=int, default=None,
                     help="CalibrationConfig.arm_proposals (default: the config's)")
     ap.add_argument("--config", default="{}", help="other CalibrationConfig fields as JSON, e.g. '{\"joint_pose\": true}'")
+    ap.add_argument("--gradient", action="store_true",
+                    help="refine pose and shape by BFGS through the soft rasterizer (CalibrationConfig.gradient = "
+                         "GRADIENT_SETTINGS)")
     ap.add_argument("--neck", action="store_true", help="calibrate a model with a neck (MeshConfig(neck=True))")
     ap.add_argument("--out", default="results/calibration")
     args = ap.parse_args(argv)
     config = CalibrationConfig(**json.loads(args.config))
     if args.arm_proposals is not None:
         config = dataclasses.replace(config, arm_proposals=args.arm_proposals)
+    if args.gradient:
+        config = dataclasses.replace(config, gradient=GRADIENT_SETTINGS)
     model = jm.BodyModel.build(config=jm.MeshConfig(neck=True)) if args.neck else jm.default_model()
     size = tuple(int(v) for v in args.size.split("x"))
     rows = []
@@ -207,29 +247,38 @@ def main(argv=None):
             depth_abs_err_mm_mean=float(np.mean([abs(r["depth_err_mm"]) for r in ok])),
             arm_err_mm_mean=float(ae.mean()), arm_within_30mm=float((ae <= 30).mean()),
             per_segment_abs_err_pct={k: float(np.abs(le[:, i]).mean()) for i, k in enumerate(SEGMENTS)},
+            arm_err_scale_free_mm_mean=float(np.mean([r["arm_err_scale_free_mm"] for r in ok])),
+            size_prior_depth_abs_err_pct_mean=float(np.mean([abs(r["size_prior_depth_err_pct"]) for r in ok])),
         )
         by_d = {}
         for d in sorted({r["distance_mm"] for r in ok}):
             rr = [r for r in ok if r["distance_mm"] == d]
             by_d[str(int(d))] = dict(
                 length_abs_err_pct=float(np.mean([np.abs(list(r["length_err_pct"].values())).mean() for r in rr])),
+                proportion_abs_err_pct=float(np.mean([np.abs(list(r["proportion_err_pct"].values())).mean() for r in rr])),
+                size_prior_depth_err_pct=float(np.mean([abs(r["size_prior_depth_err_pct"]) for r in rr])),
+                arm_err_scale_free_mm=float(np.mean([r["arm_err_scale_free_mm"] for r in rr])),
                 depth_err_pct=float(np.mean([abs(r["depth_err_pct"]) for r in rr])),
                 depth_err_mm=float(np.mean([abs(r["depth_err_mm"]) for r in rr])),
                 arm_err_mm=float(np.mean([r["arm_err_rel_shoulders_mm"] for r in rr])),
                 wrists_outside=int(sum(any("wrist" in j for j in r["joints_outside_frame"]) for r in rr)), n=len(rr),
             )
         summary["by_distance"] = by_d
-        print("\n| distance (mm) | segment length error (%) | depth error (mm) | depth error (%) | elbows+wrists rel. shoulders (mm) | wrists outside the frame |")
-        print("|---|---|---|---|---|---|")
+        print("\n| distance (mm) | segment length error (%) | proportions alone (%) | depth error (mm) | depth error (%) "
+              "| size prior alone (%) | elbows+wrists rel. shoulders (mm) | same, size removed (mm) | wrists outside the frame |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for d, v in by_d.items():
-            print(f"| {d} | {v['length_abs_err_pct']:.1f} | {v['depth_err_mm']:.0f} | {v['depth_err_pct']:.1f} | "
-                  f"{v['arm_err_mm']:.1f} | {v['wrists_outside']}/{v['n']} |")
+            print(f"| {d} | {v['length_abs_err_pct']:.1f} | {v['proportion_abs_err_pct']:.1f} | {v['depth_err_mm']:.0f} | "
+                  f"{v['depth_err_pct']:.1f} | {v['size_prior_depth_err_pct']:.1f} | {v['arm_err_mm']:.1f} | "
+                  f"{v['arm_err_scale_free_mm']:.1f} | {v['wrists_outside']}/{v['n']} |")
         print("\nper segment, mean |length error| (%): " + ", ".join(
             f"{k} {v:.1f}" for k, v in summary["per_segment_abs_err_pct"].items()))
         print(f"\nall: lengths within 5 %: {100 * summary['length_within_5pct']:.0f} % of segments "
               f"(mean |err| {summary['length_abs_err_pct_mean']:.1f} %, proportions alone {summary['proportion_abs_err_pct_mean']:.1f} %); "
               f"depth within 5 %: {100 * summary['depth_within_5pct']:.0f} % of subjects; arms within 30 mm: "
-              f"{100 * summary['arm_within_30mm']:.0f} %; failed {summary['failed']}")
+              f"{100 * summary['arm_within_30mm']:.0f} % (mean {summary['arm_err_mm_mean']:.1f} mm, size removed "
+              f"{summary['arm_err_scale_free_mm_mean']:.1f} mm); the size prior alone implies a mean depth error of "
+              f"{summary['size_prior_depth_abs_err_pct_mean']:.1f} %; failed {summary['failed']}")
     (out / "calibration.json").write_text(json.dumps(dict(args=vars(args), summary=summary, rows=rows), indent=2))
     print(f"wrote {out / 'calibration.json'}")
     return 0

@@ -8,6 +8,12 @@ Three steps on the first observation (subject facing the camera, nothing occlude
 2. Pose alignment: the 20 angles and the translation minimise F (downhill simplex).
 3. Shape adjustment: the segment scales minimise F (downhill simplex), then the pose
    is aligned again with the new shape.
+4. Optionally (``CalibrationConfig.gradient``) pose and shape are refined together by
+   BFGS through the soft rasterizer (not in the thesis).  Where the model can take the
+   subject's shape (the model's own label maps at the subject's proportions) the
+   simplex steps alone leave the proportions 5.3 % off and the refinement 2.8 %; on the
+   avatar's frames, whose surfaces differ from the model's, it drives the lengths
+   further off (10.6 % against 6.2 %), so it is off by default.
 
 Depth and size are ambiguous from one view (a person s times larger at s times the
 distance projects the same).  The depth of step 1 is found with the *default adult
@@ -51,7 +57,7 @@ from .camera import Camera
 from .mesh import BodyModel
 from .observation import Observation
 from .optim.simplex import BoundedNelderMead, initial_simplex, minimise
-from .register import RegistrationConfig, arm_proposals, pack, search_box, unpack
+from .register import GradientConfig, RegistrationConfig, arm_proposals, minimise_in_box, pack, search_box, unpack
 
 
 class CalibrationError(ValueError):
@@ -88,6 +94,14 @@ class CalibrationConfig:
     #: initial arm pose (slightly abducted, elbows a little flexed), degrees
     start_abduct_deg: float = 15.0
     start_elbow_deg: float = -10.0
+    #: refine pose and shape together after the simplex steps by BFGS through the soft
+    #: rasterizer (F + edge_weight * D_C, kept only where the hard F + edge_weight * D_C
+    #: does not rise; only when the shape is searched), None: off.  Off by default: where
+    #: the model can take the subject's shape (its own label maps at the subject's
+    #: proportions) it brings the proportions from 5.3 to 2.8 % of the truth, but on the
+    #: avatar's frames, whose surfaces differ from the model's, it pulls the lengths
+    #: further off (README, Calibration)
+    gradient: GradientConfig | None = None
     #: warn above this final F (the first frame is probably not fronto-parallel,
     #: or an arm crosses the body)
     warn_residual: float = 0.35
@@ -105,6 +119,11 @@ class CalibrationConfig:
                              "one restart factor")
         if self.arm_proposals < 0:
             raise ValueError("CalibrationConfig.arm_proposals must be >= 0")
+        if isinstance(self.gradient, dict):  # from JSON
+            object.__setattr__(self, "gradient", GradientConfig(**self.gradient))
+        if self.gradient is not None and not isinstance(self.gradient, GradientConfig):
+            raise ValueError(f"CalibrationConfig.gradient must be a GradientConfig, a dict of its fields or None, "
+                             f"got {self.gradient!r}")
 
 
 def _start_angles(cfg: CalibrationConfig) -> np.ndarray:
@@ -183,6 +202,8 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
     config, render config): the observation is an argument, so a second calibration
     with the same camera (the next sequence, the next subject) does not recompile."""
     from .costs import evaluate_prepared
+    from .render import RenderConfig
+    from .render.soft import soft_costs_prepared
 
     key = (id(model), camera.cache_key(), config, rc)
     if key in _STEPS:
@@ -257,7 +278,37 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
         x, _ = restarted(cost, x0, step, lower, upper, config.shape_iters, shape_obs)
         return decode(x)
 
-    fns = (jax.jit(align), jax.jit(shape_search))
+    def refine(lw0, a0, t0, obs):
+        """Pose and the 10 shape scales together, BFGS on the soft F + w D_C; returns
+        (lw, a, t, hard F, accepted): the refined state, or the start where the start's
+        hard F + w D_C is lower."""
+        g = config.gradient
+        soft_rc = RenderConfig(sigma=g.sigma_px)
+        p_lo, p_hi = search_box(t0, reg)
+        lower, upper = jnp.concatenate([lo, p_lo]), jnp.concatenate([hi, p_hi])
+
+        def decode(q):
+            return (q[:N_SHAPE_PARAMS],) + tuple(unpack(q[N_SHAPE_PARAMS:]))
+
+        def loss(q, o):
+            lw, a, t = decode(q)
+            F, D = soft_costs_prepared(a, t, _normalise_shape(lw), o, model=model, camera=camera, config=soft_rc)
+            return F + g.edge_weight * D
+
+        def hard(q):
+            lw, a, t = decode(q)
+            F, D = evaluate_prepared(a[None], t[None], obs, model=model, camera=camera, shape=_normalise_shape(lw),
+                                     config=rc)
+            return F[0], D[0]
+
+        q0 = jnp.concatenate([lw0, pack(a0, t0)])
+        q1 = minimise_in_box(loss, q0, lower, upper, obs, g)
+        (F0, D0), (F1, D1) = hard(q0), hard(q1)
+        better = F1 + g.edge_weight * D1 <= F0 + g.edge_weight * D0
+        q = jnp.where(better, q1, q0)
+        return decode(q) + (jnp.where(better, F1, F0), better)
+
+    fns = (jax.jit(align), jax.jit(shape_search), jax.jit(refine) if config.gradient is not None else None)
     _STEPS[key] = (model, fns)
     return fns
 
@@ -314,11 +365,11 @@ def calibrate(
     kf = int(np.argmin(np.asarray(Ff)))
     t0 = jnp.asarray(trans_f[kf], jnp.float32)
 
-    align_j, shape_j = _calibration_steps(model, camera, config, rc)
+    align_j, shape_j, refine_j = _calibration_steps(model, camera, config, rc)
     (a1, t1), F1 = align_j(a0, t0, shp, prepared)
     F1 = float(F1)
 
-    F2 = F1
+    F2, refined = F1, False
     if config.adjust_shape and not known_shape:
         shape_prepared = prepare_observation(silhouette_observation(observation)
                                              if config.shape_classes == "silhouette" else observation)
@@ -327,11 +378,14 @@ def calibrate(
             shp = _normalise_shape(lw)
             (a1, t1), F2 = align_j(a1, t1, shp, prepared)
         F2 = float(F2)
+        if refine_j is not None:
+            lw, a1, t1, F3, accepted = refine_j(lw, a1, t1, prepared)
+            shp, F2, refined = _normalise_shape(lw), float(F3), bool(accepted)
 
     outside = joints_outside_frame(a1, t1, shp, camera)
     report = dict(head_centroid_px=uv_head.tolist(), depth_mm=float(t1[2]), coarse_depth_mm=float(trans_f[kf][2]),
                   residual_after_translation=float(np.asarray(Ff)[kf]), residual_after_pose=F1,
-                  residual_final=F2, shape=np.asarray(shp).tolist(), joints_outside_frame=outside)
+                  residual_final=F2, gradient_refined=refined, shape=np.asarray(shp).tolist(), joints_outside_frame=outside)
     if outside and not known_shape:
         warnings.warn(f"calibration: {', '.join(outside)} outside the first frame; the lengths of the segments beyond "
                       "them are not observed (they follow the rest of the body); step back from the camera or "

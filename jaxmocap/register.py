@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -200,13 +199,10 @@ def register_simplices(
     return best, F, D, dict(region_iters=reg_iters, edge_iters=edge_iters, edge_from_region_simplex=from_region)
 
 
-def gradient_refine(q0, obs, lower, upper, *, model, camera, shape, cfg: GradientConfig, render_config):
-    """Minimise F + w D_C of the *soft* rasterizer with BFGS from q0 (23,), inside the
-    box through q = lower + (upper - lower) * sigmoid(z).  Returns q (23,)."""
-    from .costs import soft_costs
-    from .render import RenderConfig
-
-    soft_rc = RenderConfig(sigma=cfg.sigma_px)
+def minimise_in_box(loss, q0, lower, upper, args, cfg: GradientConfig):
+    """BFGS (optimistix) on ``loss(q, args)`` inside the box [lower, upper], through
+    q = lower + (upper - lower) * sigmoid(z); returns q (the start if BFGS diverged).
+    Shared by the per-frame refinement and the calibration's pose + shape refinement."""
     span = upper - lower
     u0 = jnp.clip((q0 - lower) / jnp.maximum(span, 1e-9), 1e-3, 1 - 1e-3)
     z0 = jnp.log(u0) - jnp.log1p(-u0)
@@ -214,15 +210,26 @@ def gradient_refine(q0, obs, lower, upper, *, model, camera, shape, cfg: Gradien
     def to_q(z):
         return lower + span * jax.nn.sigmoid(z)
 
-    def loss(z, o):
-        a, t = unpack(to_q(z))
+    solver = optx.BFGS(rtol=cfg.rtol, atol=cfg.atol)
+    sol = optx.minimise(lambda z, o: loss(to_q(z), o), solver, z0, args, max_steps=cfg.max_steps, throw=False)
+    z = jnp.where(jnp.isfinite(sol.value).all(), sol.value, z0)
+    return to_q(z)
+
+
+def gradient_refine(q0, obs, lower, upper, *, model, camera, shape, cfg: GradientConfig, render_config):
+    """Minimise F + w D_C of the *soft* rasterizer with BFGS from q0 (23,), inside the
+    box (:func:`minimise_in_box`).  Returns q (23,)."""
+    from .costs import soft_costs
+    from .render import RenderConfig
+
+    soft_rc = RenderConfig(sigma=cfg.sigma_px)
+
+    def loss(q, o):
+        a, t = unpack(q)
         F, D = soft_costs(a, t, o, model=model, camera=camera, shape=shape, config=soft_rc)
         return F + cfg.edge_weight * D
 
-    solver = optx.BFGS(rtol=cfg.rtol, atol=cfg.atol)
-    sol = optx.minimise(loss, solver, z0, obs, max_steps=cfg.max_steps, throw=False)
-    z = jnp.where(jnp.isfinite(sol.value).all(), sol.value, z0)
-    return to_q(z)
+    return minimise_in_box(loss, q0, lower, upper, obs, cfg)
 
 
 def arm_proposals(a, n):

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .body import JOINT_NAMES, N_ANGLES, default_shape, forward_kinematics, validate_angles
+from .calibrate import CalibrationConfig
 from .camera import Camera
 from .evaluate import Errors, MistrackCriteria, joint_errors
 from .filter import ParticleFilterConfig, filter_step, init_state, motion_measures, moved_parts
@@ -41,7 +42,8 @@ class TrackerConfig:
     downsampled (None: the frames' own size).  ``time_budget_ms``: if set, the region
     and edge iteration counts come from the iteration-allocation curve
     (:mod:`jaxmocap.allocation`) for this per-frame budget.  ``calibrate``: fit the
-    translation, pose and shape to the first frame when no initial pose is given.
+    translation, pose and shape to the first frame when no initial pose is given, with
+    the settings of ``calibration`` (:class:`~jaxmocap.calibrate.CalibrationConfig`).
     """
 
     registration: RegistrationConfig = dataclasses.field(default_factory=RegistrationConfig)
@@ -49,6 +51,7 @@ class TrackerConfig:
     working_size: tuple[int, int] | None = (160, 120)
     time_budget_ms: float | None = None
     calibrate: bool = True
+    calibration: CalibrationConfig = dataclasses.field(default_factory=CalibrationConfig)
     render: object | None = None  # jaxmocap.render.RenderConfig; None = its defaults
     mistrack: MistrackCriteria = dataclasses.field(default_factory=MistrackCriteria)
     progress: bool = True
@@ -274,7 +277,8 @@ def track(
         from .calibrate import calibrate
 
         obs0 = observe(0)
-        shape_arr, (a0, t0), calib = calibrate(obs0, camera=wcam, model=model, shape=None if shape is None else shape_arr)
+        shape_arr, (a0, t0), calib = calibrate(obs0, camera=wcam, model=model, shape=None if shape is None else shape_arr,
+                                               config=config.calibration)
     else:
         a0, t0 = initial_pose
         a0 = validate_angles(a0, "initial pose")

@@ -110,9 +110,20 @@ def test_config_rejects_bad_settings():
             dataclasses.replace(CalibrationConfig(), **bad)
 
 
+def test_config_takes_the_gradient_refinement_as_config_or_dict():
+    from jaxmocap.register import GradientConfig
+
+    assert CalibrationConfig().gradient is None
+    c = CalibrationConfig(gradient={"max_steps": 5})  # as from JSON
+    assert c.gradient == GradientConfig(max_steps=5) and hash(c) == hash(CalibrationConfig(gradient=GradientConfig(max_steps=5)))
+    with pytest.raises(ValueError, match="CalibrationConfig.gradient"):
+        CalibrationConfig(gradient=5)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("options", [dict(shape_classes="silhouette"), dict(joint_pose=True),
-                                     dict(arm_proposals=16), dict(shape_rounds=2)])
+                                     dict(arm_proposals=16), dict(shape_rounds=2),
+                                     dict(gradient={"max_steps": 4})])
 def test_calibration_options_run_and_keep_the_contract(options):
     import dataclasses
 
@@ -126,6 +137,7 @@ def test_calibration_options_run_and_keep_the_contract(options):
     np.testing.assert_allclose(shape[2:5], shape[5:8])
     assert np.exp(np.mean(np.log(shape[:, 0]))) == pytest.approx(1.0, rel=1e-4)
     assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
+    assert report["gradient_refined"] in ((False,) if "gradient" not in options else (False, True))
 
 
 def test_known_shape_skips_the_shape_search():
@@ -182,3 +194,43 @@ def test_calibration_meets_the_issue_tolerances(calibrated):
         assert max(abs(v) for v in r["length_err_pct"].values()) <= 5.0, r["length_err_pct"]
         assert r["arm_err_rel_shoulders_mm"] <= 30.0, r["arm_err_rel_shoulders_mm"]
         assert abs(r["depth_err_pct"]) <= 5.0
+
+
+# ---------------------------------------------------------------------------
+# The model's own label maps at the subject's proportions (no model mismatch), with the
+# gradient refinement: what is left is the search and the size prior (slow: ~5 minutes)
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def calibrated_model_rendered():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from calibration import GRADIENT_SETTINGS, run_one
+
+    cfg = CalibrationConfig(gradient=GRADIENT_SETTINGS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return [run_one(s, d, "model", (160, 120), config=cfg) for s, d in CASES]
+
+
+@pytest.mark.slow
+def test_model_rendered_subjects_calibrate_to_their_proportions(calibrated_model_rendered):
+    rows = calibrated_model_rendered
+    for r in rows:  # the observation is the model's own rendering: the truth fits exactly
+        assert r["F_true_pose_subject_shape"] < 1e-6, r
+    # measured (README, Calibration): proportions 1.8 % mean, 4.8 % at most, over these 9;
+    # without the gradient refinement 4.6 % and 16 %
+    prop = np.abs([list(r["proportion_err_pct"].values()) for r in rows])
+    assert prop.mean() <= 2.5 and prop.max() <= 6.0, prop.round(1)
+    assert sum(r["gradient_refined"] for r in rows) >= 7
+    # the absolute size is the prior's: the depth error is about the one the prior implies
+    # (measured: 2.2 % apart on average, 5.1 % at most)
+    gap = np.array([r["depth_err_pct"] - r["size_prior_depth_err_pct"] for r in rows])
+    assert np.abs(gap).mean() <= 3.0, gap.round(1)
+    # elbows and wrists relative to the shoulders, the size prior's scale removed:
+    # measured median 21.8 mm (8-39 mm)
+    arms = np.array([r["arm_err_scale_free_mm"] for r in rows])
+    assert np.median(arms) <= 30.0, arms.round(0)

@@ -267,12 +267,18 @@ def test_config_file_and_track_json_as_config(run, tmp_path):
     assert (cfg.registration.region_iters, cfg.registration.edge_iters) == (10, 5)
     p = tmp_path / "c.json"
     p.write_text(json.dumps({"region_iters": 7, "working_size": "80x60", "gradient": {"max_steps": 3},
-                             "mistrack": {"lost_mm": 50}}))
+                             "mistrack": {"lost_mm": 50},
+                             "calibration": {"depth_max_mm": 2500, "gradient": {"max_steps": 4}}}))
     ns = track_cmd.register(argparse.ArgumentParser().add_subparsers()).parse_args(
         ["x.npz", "--config", str(p), "--edge-iters", "3"])
     cfg = _options.tracker_config(ns)
     assert cfg.registration.region_iters == 7 and cfg.registration.edge_iters == 3
     assert cfg.working_size == (80, 60) and cfg.registration.gradient.max_steps == 3 and cfg.mistrack.lost_mm == 50
+    assert cfg.calibration.depth_max_mm == 2500.0 and cfg.calibration.gradient.max_steps == 4
+    with pytest.raises(ValueError, match="calibration"):
+        _options.config_from_dict({"calibration": {"depth_steps": "many"}})
+    with pytest.raises(ValueError, match="calibration"):
+        _options.config_from_dict({"calibration": {"no_such_setting": 1}})
     assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(cfg)))) == cfg
 
 

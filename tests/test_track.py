@@ -120,3 +120,26 @@ def test_particle_filter_tracker(seq):
                initial_pose=(seq.angles[0], seq.translation[0]))
     err = tr.errors(seq)
     assert tr.angles.shape == (4, 20) and err.mean_3d_mm < 100, err.summary()
+
+
+def test_track_calibrates_with_the_configs_calibration_settings(seq, monkeypatch):
+    import importlib
+
+    from jaxmocap.calibrate import CalibrationConfig
+
+    calib_module = importlib.import_module("jaxmocap.calibrate")
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_calibrate(obs, *, camera, model, shape=None, config=CalibrationConfig()):
+        seen["config"] = config
+        raise Stop
+
+    monkeypatch.setattr(calib_module, "calibrate", fake_calibrate)
+    wanted = CalibrationConfig(depth_max_mm=2500.0, gradient={"max_steps": 5})
+    with pytest.raises(Stop):
+        track(seq.frames[:2], camera=seq.camera, background=seq.background,
+              config=dataclasses.replace(FAST, calibration=wanted))
+    assert seen["config"] == wanted

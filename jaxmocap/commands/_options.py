@@ -10,6 +10,7 @@ import math
 import re
 from pathlib import Path
 
+from ..calibrate import CalibrationConfig
 from ..evaluate import MistrackCriteria
 from ..register import GradientConfig, RegistrationConfig
 from ..track import TrackerConfig
@@ -182,6 +183,13 @@ def _registration(d: dict, where: str) -> RegistrationConfig:
     return _build(RegistrationConfig, d, f"{where} registration", nested={"gradient": lambda v: _gradient(v, where)})
 
 
+def _calibration(value, where: str) -> CalibrationConfig:
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}: calibration must be an object of CalibrationConfig fields, got {value!r}")
+    return _build(CalibrationConfig, value, f"{where} calibration",
+                  nested={"gradient": lambda v: _gradient(v, f"{where} calibration")})
+
+
 def _render(value, where: str):
     if value is None:
         return None
@@ -229,6 +237,7 @@ def config_from_dict(d: dict, where: str = "config") -> TrackerConfig:
         "working_size": lambda v: _working_size(v, where),
         "render": lambda v: _render(v, where),
         "mistrack": lambda v: _mistrack(v, where),
+        "calibration": lambda v: _calibration(v, where),
     }
     d["registration"] = _registration({**reg, **flat}, where)
     if "time_budget_ms" in d and d["time_budget_ms"] is not None:
@@ -287,4 +296,5 @@ def config_to_dict(cfg: TrackerConfig) -> dict:
     ws = d.get("working_size")
     d["working_size"] = None if ws is None else list(ws)
     d["registration"]["base_step"] = list(d["registration"]["base_step"])
+    d["calibration"]["restart_factors"] = list(d["calibration"]["restart_factors"])
     return d
