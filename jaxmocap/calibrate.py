@@ -249,19 +249,25 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
     hi = jnp.full(N_SHAPE_PARAMS, config.shape_max, jnp.float32)
     shape_step = jnp.full(N_SHAPE_PARAMS, 0.06, jnp.float32)
 
+    def shape_pose_box(t):
+        """Bounds of [10 shape scales, 20 angles, 3 translation] around translation t."""
+        p_lo, p_hi = search_box(t, reg)
+        return jnp.concatenate([lo, p_lo]), jnp.concatenate([hi, p_hi])
+
+    def decode_shape_pose(x):
+        """[10 shape scales, 20 angles, 3 translation] -> (lw, a, t)."""
+        return (x[:N_SHAPE_PARAMS],) + tuple(unpack(x[N_SHAPE_PARAMS:]))
+
     def shape_search(a1, t1, shape_obs):
         """The 10 shape scales, and with ``joint_pose`` the pose too (the arms' angles
         were aligned to the default shoulders and lengths: holding them fixed holds the
         shape near the default), minimising F over ``shape_classes``.  Returns (lw, a, t)."""
         x0 = jnp.ones(N_SHAPE_PARAMS, jnp.float32)
         if config.joint_pose:
-            p_lo, p_hi = search_box(t1, reg)
-            lower, upper = jnp.concatenate([lo, p_lo]), jnp.concatenate([hi, p_hi])
+            lower, upper = shape_pose_box(t1)
             x0 = jnp.clip(jnp.concatenate([x0, pack(a1, t1)]), lower, upper)
             step = jnp.concatenate([shape_step, 0.5 * jnp.asarray(reg.base_step, jnp.float32)])
-
-            def decode(x):
-                return (x[:N_SHAPE_PARAMS],) + tuple(unpack(x[N_SHAPE_PARAMS:]))
+            decode = decode_shape_pose
         else:
             lower, upper, step = lo, hi, shape_step
 
@@ -284,11 +290,8 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
         hard F + w D_C is lower."""
         g = config.gradient
         soft_rc = RenderConfig(sigma=g.sigma_px)
-        p_lo, p_hi = search_box(t0, reg)
-        lower, upper = jnp.concatenate([lo, p_lo]), jnp.concatenate([hi, p_hi])
-
-        def decode(q):
-            return (q[:N_SHAPE_PARAMS],) + tuple(unpack(q[N_SHAPE_PARAMS:]))
+        lower, upper = shape_pose_box(t0)
+        decode = decode_shape_pose
 
         def loss(q, o):
             lw, a, t = decode(q)

@@ -158,17 +158,27 @@ def test_known_shape_skips_the_shape_search():
 CASES = [(s, d) for s in range(3) for d in (1000.0, 1500.0, 2000.0)]
 
 
-@pytest.fixture(scope="module")
-def calibrated():
+def _experiment():
+    """experiments/calibration.py as a module (its run_one measures one calibration)."""
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    from calibration import run_one
+    import calibration
 
+    return calibration
+
+
+def _run_cases(observations, config=None):
+    run_one = _experiment().run_one
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return [run_one(s, d, "ideal", (160, 120)) for s, d in CASES]
+        return [run_one(s, d, observations, (160, 120), config=config) for s, d in CASES]
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    return _run_cases("ideal")
 
 
 @pytest.mark.slow
@@ -204,16 +214,7 @@ def test_calibration_meets_the_issue_tolerances(calibrated):
 
 @pytest.fixture(scope="module")
 def calibrated_model_rendered():
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    from calibration import GRADIENT_SETTINGS, run_one
-
-    cfg = CalibrationConfig(gradient=GRADIENT_SETTINGS)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return [run_one(s, d, "model", (160, 120), config=cfg) for s, d in CASES]
+    return _run_cases("model", CalibrationConfig(gradient=_experiment().GRADIENT_SETTINGS))
 
 
 @pytest.mark.slow
