@@ -10,6 +10,7 @@ proportions alone).
 
     python experiments/calibration.py                   # 6 subjects x 5 distances, ~4 min
     python experiments/calibration.py --observations frontend
+    python experiments/calibration.py --first-pose cactus             # the calibration pose, ~4 min
     python experiments/calibration.py --first-pose bent --arm-proposals 256
     python experiments/calibration.py --config '{"adjust_shape": false}'   # the default shape
     python experiments/calibration.py --config '{"shape_classes": "silhouette"}' --neck
@@ -40,7 +41,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxmocap as jm
-from jaxmocap.calibrate import CalibrationConfig, calibrate
+from jaxmocap.body import ANGLE_INDEX, ANGLE_MAX_RAD, ANGLE_MIN_RAD
+from jaxmocap.calibrate import START_POSES, CalibrationConfig, calibrate
 from jaxmocap.register import GradientConfig
 
 SEGMENTS = {
@@ -97,25 +99,31 @@ def subject_shape(subject) -> np.ndarray:
     return s
 
 
-#: the "bent" first pose (degrees; the right arm mirrored): arms a little away from the
-#: body, upper arms turned inwards and elbows bent, so that the elbow shows in the image
-#: plane (with the arms hanging nearly straight, as the gestures start, a silhouette does
+#: the "bent" first pose (degrees, the left arm; the right arm mirrored): arms a little away
+#: from the body, upper arms turned inwards and elbows bent, so that the elbow shows in the
+#: image (with the arms hanging nearly straight, as the gestures start, a silhouette does
 #: not show where the elbow lies along the arm)
 BENT_POSE_DEG = dict(shoulder_abduct=40.0, shoulder_twisting=-50.0, elbow_flexion=-75.0, shoulder_flexion=-5.0)
 
+#: first poses other than the gesture's own: (the left arm's angles in degrees, the
+#: CalibrationConfig.start_pose the subject is told to take: "cactus" tells the
+#: calibration, "bent" does not)
+FIRST_POSES = {"bent": (BENT_POSE_DEG, "hanging"), "cactus": (START_POSES["cactus"], "cactus")}
 
-def bent_first_frame(seq, subject, rng):
-    """Re-render the sequence's first frame with the arms in BENT_POSE_DEG (+-5 degrees
-    per angle and arm): returns (frame, class map, angles, joints)."""
-    from jaxmocap.body import ANGLE_INDEX, forward_kinematics
+
+def posed_first_frame(seq, subject, rng, pose_deg):
+    """Re-render the sequence's first frame with the arms in ``pose_deg`` (+-5 degrees
+    per angle and arm, the rest of the pose the gesture's): returns (frame, class map,
+    angles, joints)."""
+    from jaxmocap.body import forward_kinematics
     from jaxmocap.synth.avatar import Lighting, RenderSettings, build_avatar_mesh, render_frame, room_background
 
     a = np.array(seq.angles[0], np.float64)
     for side, sign in (("l", 1.0), ("r", -1.0)):
-        for name, deg in BENT_POSE_DEG.items():
+        for name, deg in pose_deg.items():
             mirrored = sign if name in ("shoulder_abduct", "shoulder_twisting") else 1.0
             a[ANGLE_INDEX[f"{side}_{name}"]] = np.radians(mirrored * deg + rng.uniform(-5.0, 5.0))
-    jm.validate_angles(a[None], "bent first pose")
+    a = np.clip(a, ANGLE_MIN_RAD, ANGLE_MAX_RAD)
     t = np.asarray(seq.translation[0], np.float64)
     kin = forward_kinematics(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32), None, subject.proportions_mm())
     settings = RenderSettings()
@@ -139,8 +147,12 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
     seq = make_sequence("raising_arms", seed=subject_seed + 100, n_frames=1, width=size[0], height=size[1],
                         subject=subject, distance_mm=distance)
     frame, class_map, angles_true, j_true = seq.frames[0], seq.class_maps[0], seq.angles[0], seq.joints[0]
-    if first_pose == "bent":
-        frame, class_map, angles_true, j_true = bent_first_frame(seq, subject, np.random.default_rng(subject_seed))
+    config = config or CalibrationConfig()
+    if first_pose != "gesture":
+        pose_deg, start_pose = FIRST_POSES[first_pose]
+        frame, class_map, angles_true, j_true = posed_first_frame(seq, subject, np.random.default_rng(subject_seed),
+                                                                  pose_deg)
+        config = dataclasses.replace(config, start_pose=start_pose)
     if observations == "model":
         # the model's own rendering at the subject's proportions: the model can take the
         # subject's shape exactly, so what is left is the search and the size prior
@@ -158,7 +170,7 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
         fe.learn(seq.background, frame)
         obs = fe.observe(frame)
     t = time.perf_counter()
-    shape, (a, tr), report = calibrate(obs, camera=seq.camera, model=model, config=config or CalibrationConfig())
+    shape, (a, tr), report = calibrate(obs, camera=seq.camera, model=model, config=config)
     secs = time.perf_counter() - t
     j_est = np.asarray(jm.joints_cam_mm(jnp.asarray(a, jnp.float32), jnp.asarray(tr, jnp.float32),
                                         jnp.asarray(shape, jnp.float32)))
@@ -194,9 +206,10 @@ def main(argv=None):
                     help="ideal: the avatar's true class maps (calibration alone); frontend: segmented frames; "
                          "model: the model's own label maps at the subject's proportions (no model mismatch)")
     ap.add_argument("--size", default="160x120")
-    ap.add_argument("--first-pose", choices=("gesture", "bent"), default="gesture",
+    ap.add_argument("--first-pose", choices=("gesture",) + tuple(FIRST_POSES), default="gesture",
                     help="gesture: the gestures' start pose (arms hanging, elbows a little bent towards the camera); "
-                         "bent: elbows bent in the image plane (BENT_POSE_DEG)")
+                         "bent: elbows bent, forearms turned inwards (BENT_POSE_DEG); cactus: upper arms sideways, "
+                         "forearms up, in the image plane (START_POSES['cactus']; the calibration is told)")
     ap.add_argument("--arm-proposals", type=int, default=None,
                     help="CalibrationConfig.arm_proposals (default: the config's)")
     ap.add_argument("--config", default="{}", help="other CalibrationConfig fields as JSON, e.g. '{\"joint_pose\": true}'")

@@ -30,6 +30,14 @@ so it follows the width scale, and the left and right arm share their scales (pe
 symmetric to a few per cent, and tying them halves the noise): 10 of the 24 shape
 parameters are searched (length and width of chest, head, upper arm, forearm, hand).
 
+Where pose alignment starts is ``CalibrationConfig.start_pose``: the gestures' first pose
+(arms hanging, the default) or a calibration pose the subject is asked to take,
+``"cactus"`` (upper arms sideways, elbows bent 90 degrees, forearms up), whose elbows
+show in the silhouette (a hanging arm does not show where along it the elbow lies).  On
+the avatar's frames it cut the elbow and wrist error relative to the shoulders from 55 to
+39 mm and kept every wrist in the frame at 1 m, with the lengths no better (7.7 %) and the
+depth worse (README, Calibration).
+
 Shape adjustment compares the three classes, as pose alignment does
 (``shape_classes="labels"``).  ``"silhouette"`` merges arms and clothes, so that the
 sleeve border (which differs between garments; the model's is fixed) cannot pull the
@@ -52,7 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .body import (ANGLE_INDEX, ARMS, CLOTHES, HEAD, JOINT_INDEX, N_ANGLES, default_shape,
-                   forward_kinematics, joints_cam_mm, shape_to_xyz_scale)
+                   forward_kinematics, joints_cam_mm, shape_to_xyz_scale, validate_angles)
 from .camera import Camera
 from .mesh import BodyModel
 from .observation import Observation
@@ -91,7 +99,13 @@ class CalibrationConfig:
     #: frames (arms hanging) they chose arms bent in depth, 99-164 mm off (in a run that
     #: also had the neck and a longer trunk in the model)
     arm_proposals: int = 0
-    #: initial arm pose (slightly abducted, elbows a little flexed), degrees
+    #: the pose the subject was asked to take in the first frame, where pose alignment
+    #: starts: "hanging" (arms slightly abducted by ``start_abduct_deg``, elbows flexed by
+    #: ``start_elbow_deg``, as the gestures start), "cactus" (upper arms sideways, elbows
+    #: bent 90 degrees, forearms up: everything in the image plane, so that the elbow's
+    #: place along the arm shows; START_POSES) or the left arm's angles as a dict
+    #: {Table 2-1 name without "l_": degrees} (the right arm mirrored, the rest 0)
+    start_pose: str | tuple[tuple[str, float], ...] = "hanging"
     start_abduct_deg: float = 15.0
     start_elbow_deg: float = -10.0
     #: refine pose and shape together after the simplex steps by BFGS through the soft
@@ -119,6 +133,19 @@ class CalibrationConfig:
                              "one restart factor")
         if self.arm_proposals < 0:
             raise ValueError("CalibrationConfig.arm_proposals must be >= 0")
+        if not isinstance(self.start_pose, str):  # a dict or (name, degrees) pairs: hashable, for the compile cache
+            try:
+                pairs = dict(self.start_pose).items()
+            except (TypeError, ValueError):
+                raise ValueError(f"CalibrationConfig.start_pose must be a name or a dict of the left arm's angles in "
+                                 f"degrees, got {self.start_pose!r}") from None
+            object.__setattr__(self, "start_pose", tuple(sorted((str(k), float(v)) for k, v in pairs)))
+        if isinstance(self.start_pose, str):
+            if self.start_pose not in START_POSES and self.start_pose != "hanging":
+                raise ValueError(f"CalibrationConfig.start_pose must be 'hanging', one of {sorted(START_POSES)} or a "
+                                 f"dict of the left arm's angles in degrees, got {self.start_pose!r}")
+        else:
+            _start_angles(self)  # names and limits checked now, not at the first frame
         if isinstance(self.gradient, dict):  # from JSON
             object.__setattr__(self, "gradient", GradientConfig(**self.gradient))
         if self.gradient is not None and not isinstance(self.gradient, GradientConfig):
@@ -126,13 +153,35 @@ class CalibrationConfig:
                              f"got {self.gradient!r}")
 
 
-def _start_angles(cfg: CalibrationConfig) -> np.ndarray:
-    a = np.zeros(N_ANGLES)
-    a[ANGLE_INDEX["l_shoulder_abduct"]] = np.radians(cfg.start_abduct_deg)
-    a[ANGLE_INDEX["r_shoulder_abduct"]] = -np.radians(cfg.start_abduct_deg)
-    a[ANGLE_INDEX["l_elbow_flexion"]] = np.radians(cfg.start_elbow_deg)
-    a[ANGLE_INDEX["r_elbow_flexion"]] = np.radians(cfg.start_elbow_deg)
+#: named first-frame poses (the left arm's Table 2-1 angles, degrees; the right arm is
+#: mirrored).  "cactus": upper arms horizontal to the sides (flexion -90 turns the arm to
+#: the front, abduct 90 then swings it sideways), elbows bent 90 degrees, forearms up.
+START_POSES: dict[str, dict[str, float]] = {
+    "cactus": {"shoulder_flexion": -90.0, "shoulder_abduct": 90.0, "shoulder_twisting": 0.0, "elbow_flexion": -90.0},
+}
+#: angles whose sign flips between the left and the right arm (Table 2-1's mirrored ranges)
+_MIRRORED = ("shoulder_abduct", "shoulder_twisting")
+
+
+def arm_pose_angles(left_arm_deg: dict[str, float], base=None) -> np.ndarray:
+    """(20,) radians: ``base`` (default zeros) with the left arm's angles from
+    ``left_arm_deg`` ({name without "l_": degrees}) and the right arm's mirrored.
+    Raises ValueError for an unknown name or an angle outside Table 2-1."""
+    a = np.zeros(N_ANGLES) if base is None else np.array(base, np.float64)
+    for name, deg in dict(left_arm_deg).items():
+        if f"l_{name}" not in ANGLE_INDEX:
+            raise ValueError(f"unknown arm angle {name!r}: use a Table 2-1 name without the side, e.g. "
+                             f"'shoulder_abduct' or 'elbow_flexion'")
+        a[ANGLE_INDEX[f"l_{name}"]] = np.radians(deg)
+        a[ANGLE_INDEX[f"r_{name}"]] = np.radians(-deg if name in _MIRRORED else deg)
+    validate_angles(a[None], "calibration start pose")
     return a
+
+
+def _start_angles(cfg: CalibrationConfig) -> np.ndarray:
+    if cfg.start_pose == "hanging":
+        return arm_pose_angles({"shoulder_abduct": cfg.start_abduct_deg, "elbow_flexion": cfg.start_elbow_deg})
+    return arm_pose_angles(START_POSES[cfg.start_pose] if isinstance(cfg.start_pose, str) else dict(cfg.start_pose))
 
 
 def _head_centre_cam(model: BodyModel, angles, translation, shape):

@@ -120,6 +120,39 @@ def test_config_takes_the_gradient_refinement_as_config_or_dict():
         CalibrationConfig(gradient=5)
 
 
+def test_start_pose_presets_and_their_errors():
+    from jaxmocap.body import ANGLE_INDEX
+    from jaxmocap.calibrate import START_POSES, _start_angles
+
+    # the default: arms slightly abducted (mirrored), elbows a little flexed, the rest 0
+    a = np.degrees(_start_angles(CalibrationConfig()))
+    assert a[ANGLE_INDEX["l_shoulder_abduct"]] == pytest.approx(15.0)
+    assert a[ANGLE_INDEX["r_shoulder_abduct"]] == pytest.approx(-15.0)
+    assert a[ANGLE_INDEX["l_elbow_flexion"]] == a[ANGLE_INDEX["r_elbow_flexion"]] == pytest.approx(-10.0)
+    assert np.count_nonzero(a) == 4
+    # "cactus": upper arms horizontal to the sides, forearms straight up, all in the
+    # image plane (camera frame: x right, y down, z forward)
+    a = _start_angles(CalibrationConfig(start_pose="cactus"))
+    j = np.asarray(jm.joints_cam_mm(jnp.asarray(a, jnp.float32), jnp.asarray([0.0, 0.0, 2000.0])))
+    ix = {n: i for i, n in enumerate(jm.JOINT_NAMES)}
+    for side, outward in (("l", 1.0), ("r", -1.0)):
+        upper = j[ix[f"{side}_elbow"]] - j[ix[f"{side}_shoulder"]]
+        fore = j[ix[f"{side}_wrist"]] - j[ix[f"{side}_elbow"]]
+        np.testing.assert_allclose(upper / np.linalg.norm(upper), [outward, 0.0, 0.0], atol=1e-3)
+        np.testing.assert_allclose(fore / np.linalg.norm(fore), [0.0, -1.0, 0.0], atol=1e-3)
+    # the left arm's angles as a dict (from JSON): mirrored, hashable for the compile cache
+    c = CalibrationConfig(start_pose={"elbow_flexion": -45, "shoulder_abduct": 30})
+    assert c.start_pose == (("elbow_flexion", -45.0), ("shoulder_abduct", 30.0)) and hash(c) is not None
+    a = np.degrees(_start_angles(c))
+    assert a[ANGLE_INDEX["r_shoulder_abduct"]] == pytest.approx(-30.0) and a[ANGLE_INDEX["r_elbow_flexion"]] == -45.0
+    assert CalibrationConfig(start_pose=[["elbow_flexion", -45], ["shoulder_abduct", 30]]) == c  # JSON pairs
+    assert set(START_POSES) == {"cactus"}
+    for bad, match in (("tpose", "start_pose must be"), ({"elbow": -10}, "unknown arm angle 'elbow'"),
+                       ({"elbow_flexion": 30}, "outside its Table 2-1 range"), (3, "start_pose must be")):
+        with pytest.raises(ValueError, match=match):
+            CalibrationConfig(start_pose=bad)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("options", [dict(shape_classes="silhouette"), dict(joint_pose=True),
                                      dict(arm_proposals=16), dict(shape_rounds=2),
@@ -169,11 +202,11 @@ def _experiment():
     return calibration
 
 
-def _run_cases(observations, config=None):
+def _run_cases(observations, config=None, first_pose="gesture"):
     run_one = _experiment().run_one
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return [run_one(s, d, observations, (160, 120), config=config) for s, d in CASES]
+        return [run_one(s, d, observations, (160, 120), first_pose, config=config) for s, d in CASES]
 
 
 @pytest.fixture(scope="module")
@@ -235,3 +268,25 @@ def test_model_rendered_subjects_calibrate_to_their_proportions(calibrated_model
     # measured median 21.8 mm (8-39 mm)
     arms = np.array([r["arm_err_scale_free_mm"] for r in rows])
     assert np.median(arms) <= 30.0, arms.round(0)
+
+
+# ---------------------------------------------------------------------------
+# A calibration pose: the subject stands with upper arms sideways and forearms up
+# ("cactus"), so the elbow's place along the arm shows in the silhouette (slow: ~3 min)
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_cactus_first_pose_places_the_elbows_and_wrists(calibrated):
+    rows = _run_cases("ideal", first_pose="cactus")
+    arms = np.array([r["arm_err_rel_shoulders_mm"] for r in rows])
+    hanging = np.array([r["arm_err_rel_shoulders_mm"] for r in calibrated])
+    # measured over these 9: median 28.6 mm, mean 27.3, 7 within 30 mm, 7 depths within 5 %;
+    # from the gestures' first frames (arms hanging) mean 52.1, median 45.7.  Over the
+    # README's 6 subjects x 5 distances: 38.8 against 54.7 mm
+    assert np.median(arms) <= 32.0 and arms.mean() <= 0.7 * hanging.mean(), (arms.round(0), hanging.round(0))
+    assert sum(arms <= 30.0) >= 6, arms.round(0)
+    depth_ok = [abs(r["depth_err_pct"]) <= 5.0 for r in rows]
+    assert sum(depth_ok) >= 6, [round(r["depth_err_pct"], 1) for r in rows]
+    for r in rows:
+        assert r["joints_outside_frame"] == [] and r["residual"] <= r["F_true_pose_default_shape"], r

@@ -280,6 +280,19 @@ def test_config_file_and_track_json_as_config(run, tmp_path):
     with pytest.raises(ValueError, match="calibration"):
         _options.config_from_dict({"calibration": {"no_such_setting": 1}})
     assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(cfg)))) == cfg
+    # the first frame's pose: --first-pose overrides the file's; a dict pose round-trips through JSON
+    parse = track_cmd.register(argparse.ArgumentParser().add_subparsers()).parse_args
+    assert cfg.calibration.start_pose == "hanging"
+    ns = parse(["x.npz", "--config", str(p), "--first-pose", "cactus"])
+    cfg = _options.tracker_config(ns)
+    assert cfg.calibration.start_pose == "cactus" and cfg.calibration.depth_max_mm == 2500.0
+    bent = _options.config_from_dict({"calibration": {"start_pose": {"elbow_flexion": -60, "shoulder_abduct": 30}}})
+    assert bent.calibration.start_pose == (("elbow_flexion", -60.0), ("shoulder_abduct", 30.0))
+    assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(bent)))) == bent
+    with pytest.raises(ValueError, match="outside its Table 2-1 range"):
+        _options.config_from_dict({"calibration": {"start_pose": {"elbow_flexion": 60}}})
+    with pytest.raises(SystemExit):
+        parse(["x.npz", "--first-pose", "tpose"])
 
 
 # ---------------------------------------------------------------------------

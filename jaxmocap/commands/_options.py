@@ -10,7 +10,7 @@ import math
 import re
 from pathlib import Path
 
-from ..calibrate import CalibrationConfig
+from ..calibrate import START_POSES, CalibrationConfig
 from ..evaluate import MistrackCriteria
 from ..register import GradientConfig, RegistrationConfig
 from ..track import TrackerConfig
@@ -118,6 +118,10 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--time-budget-ms", type=_positive_float("--time-budget-ms"), default=None, metavar="MS",
                    help="choose the region/edge iteration counts for this per-frame time budget from the "
                    "iteration-allocation curve (instead of --region-iters/--edge-iters)")
+    g.add_argument("--first-pose", choices=("hanging",) + tuple(START_POSES), default=None,
+                   help="the pose the subject takes in the first frame, where the calibration's pose search starts: "
+                   "hanging (default: arms down, as the gestures start) or cactus (upper arms sideways, forearms up: "
+                   "the elbows show, so the arm lengths are measured better)")
 
 
 def _field_types(cls) -> dict[str, object]:
@@ -280,6 +284,8 @@ def tracker_config(args) -> TrackerConfig:
     if changes:
         reg = dataclasses.replace(reg, **changes)
     top = {"registration": reg}
+    if getattr(args, "first_pose", None) is not None:
+        top["calibration"] = dataclasses.replace(cfg.calibration, start_pose=args.first_pose)
     if args.working_size is not None:
         top["working_size"] = parse_size(args.working_size)
     if args.time_budget_ms is not None:
@@ -297,4 +303,6 @@ def config_to_dict(cfg: TrackerConfig) -> dict:
     d["working_size"] = None if ws is None else list(ws)
     d["registration"]["base_step"] = list(d["registration"]["base_step"])
     d["calibration"]["restart_factors"] = list(d["calibration"]["restart_factors"])
+    if not isinstance(cfg.calibration.start_pose, str):
+        d["calibration"]["start_pose"] = dict(cfg.calibration.start_pose)
     return d
