@@ -36,7 +36,10 @@ Where pose alignment starts is ``CalibrationConfig.start_pose``: the gestures' f
 show in the silhouette (a hanging arm does not show where along it the elbow lies).  On
 the avatar's frames it cut the elbow and wrist error relative to the shoulders from 55 to
 39 mm and kept every wrist in the frame at 1 m, with the lengths no better (7.7 %) and the
-depth worse (README, Calibration).
+depth worse (README, Calibration).  The gradient refinement fits the image plane and lets
+the arms drift in depth (a small tilt barely changes the silhouette);
+``planar_arms_weight`` adds the fronto-parallel assumption to its cost for such first
+frames (with the model's own label maps: elbows and wrists 20 mm off instead of 35).
 
 Shape adjustment compares the three classes, as pose alignment does
 (``shape_classes="labels"``).  ``"silhouette"`` merges arms and clothes, so that the
@@ -116,6 +119,11 @@ class CalibrationConfig:
     #: avatar's frames, whose surfaces differ from the model's, it pulls the lengths
     #: further off (README, Calibration)
     gradient: GradientConfig | None = None
+    #: weight of a fronto-parallel prior on the arms in the gradient refinement: the mean
+    #: squared depth (camera z) component of the unit upper-arm and forearm directions is
+    #: added to its cost (0: off).  For first frames whose arms lie in the image plane
+    #: (the cactus pose): the silhouette barely changes with a limb's small tilt in depth
+    planar_arms_weight: float = 0.0
     #: warn above this final F (the first frame is probably not fronto-parallel,
     #: or an arm crosses the body)
     warn_residual: float = 0.35
@@ -133,6 +141,8 @@ class CalibrationConfig:
                              "one restart factor")
         if self.arm_proposals < 0:
             raise ValueError("CalibrationConfig.arm_proposals must be >= 0")
+        if not self.planar_arms_weight >= 0.0:
+            raise ValueError("CalibrationConfig.planar_arms_weight must be >= 0")
         if not isinstance(self.start_pose, str):  # a dict or (name, degrees) pairs: hashable, for the compile cache
             try:
                 pairs = dict(self.start_pose).items()
@@ -244,6 +254,9 @@ def silhouette_observation(observation: Observation) -> Observation:
 
 
 _STEPS: dict = {}
+#: (parent, child) joint indices of the upper arms and forearms
+_ARM_BONES = np.array([(JOINT_INDEX[f"{s}_{a}"], JOINT_INDEX[f"{s}_{b}"]) for s in "lr"
+                       for a, b in (("shoulder", "elbow"), ("elbow", "wrist"))])
 
 
 def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc):
@@ -344,8 +357,14 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
 
         def loss(q, o):
             lw, a, t = decode(q)
-            F, D = soft_costs_prepared(a, t, _normalise_shape(lw), o, model=model, camera=camera, config=soft_rc)
-            return F + g.edge_weight * D
+            shape_ = _normalise_shape(lw)
+            F, D = soft_costs_prepared(a, t, shape_, o, model=model, camera=camera, config=soft_rc)
+            if not config.planar_arms_weight:
+                return F + g.edge_weight * D
+            j = joints_cam_mm(a, t, shape_, model.proportions)
+            bones = j[_ARM_BONES[:, 1]] - j[_ARM_BONES[:, 0]]
+            z2 = (bones[:, 2] / jnp.linalg.norm(bones, axis=-1)) ** 2
+            return F + g.edge_weight * D + config.planar_arms_weight * jnp.mean(z2)
 
         def hard(q):
             lw, a, t = decode(q)

@@ -105,7 +105,8 @@ def test_config_rejects_bad_settings():
     import dataclasses
 
     for bad in (dict(shape_classes="edges"), dict(depth_min_mm=3000.0), dict(shape_min=1.1), dict(shape_rounds=0),
-                dict(arm_proposals=-1), dict(restart_factors=())):
+                dict(arm_proposals=-1), dict(restart_factors=()), dict(planar_arms_weight=-1.0),
+                dict(planar_arms_weight=float("nan"))):
         with pytest.raises(ValueError, match="CalibrationConfig"):
             dataclasses.replace(CalibrationConfig(), **bad)
 
@@ -156,7 +157,8 @@ def test_start_pose_presets_and_their_errors():
 @pytest.mark.slow
 @pytest.mark.parametrize("options", [dict(shape_classes="silhouette"), dict(joint_pose=True),
                                      dict(arm_proposals=16), dict(shape_rounds=2),
-                                     dict(gradient={"max_steps": 4})])
+                                     dict(gradient={"max_steps": 4}),
+                                     dict(gradient={"max_steps": 4}, planar_arms_weight=1.0, start_pose="cactus")])
 def test_calibration_options_run_and_keep_the_contract(options):
     import dataclasses
 
@@ -290,3 +292,27 @@ def test_cactus_first_pose_places_the_elbows_and_wrists(calibrated):
     assert sum(depth_ok) >= 6, [round(r["depth_err_pct"], 1) for r in rows]
     for r in rows:
         assert r["joints_outside_frame"] == [] and r["residual"] <= r["F_true_pose_default_shape"], r
+
+
+@pytest.mark.slow
+def test_model_rendered_cactus_with_the_planar_prior_meets_the_tolerances_where_the_size_is_the_priors():
+    # the model's own label maps in the cactus pose, the gradient refinement with the
+    # fronto-parallel prior on the arms (slow: ~7 minutes, mostly compilation)
+    config = CalibrationConfig(gradient=_experiment().GRADIENT_SETTINGS, planar_arms_weight=1.0)
+    rows = _run_cases("model", config, first_pose="cactus")
+    # measured over these 9: lengths 3.0 % mean, proportions 1.9 %, every depth within 5 %,
+    # elbows and wrists 20.2 mm mean with 8 of 9 within 30 mm; without the planar prior the
+    # arms were 35.3 mm (4 of 9 within 30 mm)
+    lengths = np.abs([list(r["length_err_pct"].values()) for r in rows])
+    prop = np.abs([list(r["proportion_err_pct"].values()) for r in rows])
+    arms = np.array([r["arm_err_rel_shoulders_mm"] for r in rows])
+    assert lengths.mean() <= 3.5 and prop.mean() <= 2.5, (lengths.round(1), prop.round(1))
+    assert all(abs(r["depth_err_pct"]) <= 5.0 for r in rows), [round(r["depth_err_pct"], 1) for r in rows]
+    assert arms.mean() <= 25.0 and sum(arms <= 30.0) >= 7, arms.round(0)
+    # subject 0, whose overall size is the prior's (it alone implies -0.1 % depth error):
+    # the tolerances hold at every distance (measured: lengths 2.7 % at most,
+    # arms 9-22 mm, depth within 1.9 %)
+    for r in rows:
+        if r["subject_seed"] == 0:
+            assert max(abs(v) for v in r["length_err_pct"].values()) <= 5.0, r["length_err_pct"]
+            assert r["arm_err_rel_shoulders_mm"] <= 30.0 and abs(r["depth_err_pct"]) <= 5.0, r
