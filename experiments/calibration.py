@@ -42,7 +42,7 @@ import numpy as np
 
 import jaxmocap as jm
 from jaxmocap.body import ANGLE_INDEX, ANGLE_MAX_RAD, ANGLE_MIN_RAD
-from jaxmocap.calibrate import START_POSES, CalibrationConfig, calibrate
+from jaxmocap.calibrate import MIRRORED_ARM_ANGLES, START_POSES, CalibrationConfig, calibrate
 from jaxmocap.register import GradientConfig
 
 SEGMENTS = {
@@ -121,7 +121,7 @@ def posed_first_frame(seq, subject, rng, pose_deg):
     a = np.array(seq.angles[0], np.float64)
     for side, sign in (("l", 1.0), ("r", -1.0)):
         for name, deg in pose_deg.items():
-            mirrored = sign if name in ("shoulder_abduct", "shoulder_twisting") else 1.0
+            mirrored = sign if name in MIRRORED_ARM_ANGLES else 1.0
             a[ANGLE_INDEX[f"{side}_{name}"]] = np.radians(mirrored * deg + rng.uniform(-5.0, 5.0))
     a = np.clip(a, ANGLE_MIN_RAD, ANGLE_MAX_RAD)
     t = np.asarray(seq.translation[0], np.float64)

@@ -143,18 +143,17 @@ class CalibrationConfig:
             raise ValueError("CalibrationConfig.arm_proposals must be >= 0")
         if not self.planar_arms_weight >= 0.0:
             raise ValueError("CalibrationConfig.planar_arms_weight must be >= 0")
-        if not isinstance(self.start_pose, str):  # a dict or (name, degrees) pairs: hashable, for the compile cache
+        if isinstance(self.start_pose, str):
+            if self.start_pose not in START_POSES and self.start_pose != "hanging":
+                raise ValueError(f"CalibrationConfig.start_pose must be 'hanging', one of {sorted(START_POSES)} or a "
+                                 f"dict of the left arm's angles in degrees, got {self.start_pose!r}")
+        else:  # a dict or (name, degrees) pairs: stored as sorted pairs, hashable for the compile cache
             try:
                 pairs = dict(self.start_pose).items()
             except (TypeError, ValueError):
                 raise ValueError(f"CalibrationConfig.start_pose must be a name or a dict of the left arm's angles in "
                                  f"degrees, got {self.start_pose!r}") from None
             object.__setattr__(self, "start_pose", tuple(sorted((str(k), float(v)) for k, v in pairs)))
-        if isinstance(self.start_pose, str):
-            if self.start_pose not in START_POSES and self.start_pose != "hanging":
-                raise ValueError(f"CalibrationConfig.start_pose must be 'hanging', one of {sorted(START_POSES)} or a "
-                                 f"dict of the left arm's angles in degrees, got {self.start_pose!r}")
-        else:
             _start_angles(self)  # names and limits checked now, not at the first frame
         if isinstance(self.gradient, dict):  # from JSON
             object.__setattr__(self, "gradient", GradientConfig(**self.gradient))
@@ -169,8 +168,8 @@ class CalibrationConfig:
 START_POSES: dict[str, dict[str, float]] = {
     "cactus": {"shoulder_flexion": -90.0, "shoulder_abduct": 90.0, "shoulder_twisting": 0.0, "elbow_flexion": -90.0},
 }
-#: angles whose sign flips between the left and the right arm (Table 2-1's mirrored ranges)
-_MIRRORED = ("shoulder_abduct", "shoulder_twisting")
+#: arm angles whose sign flips between the left and the right arm (Table 2-1's mirrored ranges)
+MIRRORED_ARM_ANGLES = ("shoulder_abduct", "shoulder_twisting")
 
 
 def arm_pose_angles(left_arm_deg: dict[str, float], base=None) -> np.ndarray:
@@ -183,7 +182,7 @@ def arm_pose_angles(left_arm_deg: dict[str, float], base=None) -> np.ndarray:
             raise ValueError(f"unknown arm angle {name!r}: use a Table 2-1 name without the side, e.g. "
                              f"'shoulder_abduct' or 'elbow_flexion'")
         a[ANGLE_INDEX[f"l_{name}"]] = np.radians(deg)
-        a[ANGLE_INDEX[f"r_{name}"]] = np.radians(-deg if name in _MIRRORED else deg)
+        a[ANGLE_INDEX[f"r_{name}"]] = np.radians(-deg if name in MIRRORED_ARM_ANGLES else deg)
     validate_angles(a[None], "calibration start pose")
     return a
 
