@@ -235,6 +235,16 @@ def test_eval_tracks_the_sequence_without_a_track(seq_path, run):
     assert "tracked now" in out and "3-D error" in out and "l_wrist" in out and "2 frames" in out
 
 
+def test_eval_passes_every_tracker_option_on(seq_path, tmp_path, fake_track):
+    fake = fake_track()
+    rc, _, err = main(["eval", seq_path, "--max-frames", "2", "--no-progress", "--out", tmp_path / "o",
+                       "--first-pose", "cactus", "--region-iters", "7", "--working-size", "80x60"])
+    assert rc == 0, err
+    cfg = fake.configs[0]
+    assert cfg.calibration.start_pose == "cactus" and cfg.registration.region_iters == 7
+    assert cfg.working_size == (80, 60)
+
+
 @pytest.mark.slow
 def test_track_calibrates_on_the_first_frame(seq_path, tmp_path):
     """Without --initial-pose the first frame is calibrated (compiles the calibration: slow)."""
@@ -325,12 +335,13 @@ class FakeTrack:
 
     def __init__(self, fail_at=None, interrupt_at=None, sleep_s=0.0):
         self.calls, self.fail_at, self.interrupt_at, self.sleep_s = 0, fail_at, interrupt_at, sleep_s
-        self.starts = []
+        self.starts, self.configs = [], []
 
     def __call__(self, frames, *, camera, background=None, config=None, initial_pose=None, shape=None, model=None,
                  frontend=None, **kw):
         assert frames.ndim == 4 and (frames.shape[2], frames.shape[1]) == camera.size
         self.starts.append((initial_pose, shape))
+        self.configs.append(config)
         model = model or jm.default_model()
         shp = np.ones((8, 3)) if shape is None else np.asarray(shape)
         a = np.zeros(20) if initial_pose is None else np.array(initial_pose[0])

@@ -124,6 +124,14 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
                    "the elbows show, so the arm lengths are measured better)")
 
 
+def tracker_option_names() -> tuple[str, ...]:
+    """The argparse dests that :func:`add_tracker_options` adds (for commands that pass
+    them on to ``jaxmocap track``'s machinery)."""
+    p = argparse.ArgumentParser(add_help=False)
+    add_tracker_options(p)
+    return tuple(a.dest for a in p._actions)
+
+
 def _field_types(cls) -> dict[str, object]:
     return {f.name: f for f in dataclasses.fields(cls)}
 
@@ -284,7 +292,7 @@ def tracker_config(args) -> TrackerConfig:
     if changes:
         reg = dataclasses.replace(reg, **changes)
     top = {"registration": reg}
-    if getattr(args, "first_pose", None) is not None:
+    if args.first_pose is not None:
         top["calibration"] = dataclasses.replace(cfg.calibration, start_pose=args.first_pose)
     if args.working_size is not None:
         top["working_size"] = parse_size(args.working_size)

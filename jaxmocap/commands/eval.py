@@ -20,7 +20,7 @@ import numpy as np
 
 from ..body import EVAL_JOINTS, JOINT_NAMES
 from ..evaluate import MistrackCriteria, joint_errors
-from ._options import add_tracker_options, config_from_dict
+from ._options import add_tracker_options, config_from_dict, tracker_option_names
 from .track import help_text
 
 
@@ -108,10 +108,8 @@ def run(args) -> int:
                   f"{len(frame)} frames", file=sys.stderr)
     else:
         targs = argparse.Namespace(input=str(seq_path), camera=None, background=None, hfov=None, intrinsics=None,
-                                   max_frames=args.max_frames, seconds=None, initial_pose=args.initial_pose, **{
-                                       k: getattr(args, k) for k in ("config", "region_iters", "edge_iters",
-                                                                     "simplex_factor", "gradient", "working_size",
-                                                                     "time_budget_ms")})
+                                   max_frames=args.max_frames, seconds=None, initial_pose=args.initial_pose,
+                                   **{k: getattr(args, k) for k in tracker_option_names()})
         res = run_tracking(targs, out_dir=args.out, progress=not args.no_progress)
         tracked = res.tracked
         if res.status != "complete":
