@@ -15,11 +15,18 @@ proportions alone).
     python experiments/calibration.py --config '{"adjust_shape": false}'   # the default shape
     python experiments/calibration.py --config '{"shape_classes": "silhouette"}' --neck
     python experiments/calibration.py --observations model --gradient   # no model mismatch, ~9 min
+    python experiments/calibration.py --prior-size      # subjects of the size prior's overall size
+    python experiments/calibration.py --prior-size --first-pose cactus --gradient --trunk-below-vl5 550 --config '{"planar_arms_weight": 1.0}'
 
 ``--observations model`` calibrates the model's own label maps rendered at the subject's
 proportions and true pose (F is 0 there), which leaves the search and the size prior;
 each row also has the depth error the size prior alone implies and the arm error with
 the estimate's overall scale divided out.
+
+``--prior-size`` scales each subject as a whole so that its overall size is the size
+prior's (``size_matched``): the proportions still differ by up to +-15 % per segment, but
+the depth/size ambiguity, which no single view resolves, no longer enters the absolute
+lengths and the depth.
 
 Each row also reports F at the true pose with the default shape and with the subject's
 own proportions, and which elbows and wrists fell outside the frame.  The first
@@ -42,7 +49,7 @@ import numpy as np
 
 import jaxmocap as jm
 from jaxmocap.body import ANGLE_INDEX, ANGLE_MAX_RAD, ANGLE_MIN_RAD
-from jaxmocap.calibrate import MIRRORED_ARM_ANGLES, START_POSES, CalibrationConfig, calibrate
+from jaxmocap.calibrate import MIRRORED_ARM_ANGLES, START_POSES, CalibrationConfig, calibrate, trunk_model
 from jaxmocap.register import GradientConfig
 
 SEGMENTS = {
@@ -139,11 +146,25 @@ def posed_first_frame(seq, subject, rng, pose_deg):
 GRADIENT_SETTINGS = GradientConfig(max_steps=60, rtol=1e-5, atol=1e-6)
 
 
-def run_one(subject_seed, distance, observations, size, first_pose="gesture", model=None, config=None):
+def size_matched(subject):
+    """The same subject scaled as a whole so that its overall size is the size prior's
+    (the geometric-mean length scale of the eight segments over the default is 1): its
+    proportions, and so their +-15 % per segment, are kept; only the depth/size
+    ambiguity, which no single view resolves, is taken away."""
+    s = float(np.exp(np.mean(np.log(subject_shape(subject)[:, 0]))))
+    base = subject.base
+    scaled = dataclasses.replace(base, **{f.name: getattr(base, f.name) / s for f in dataclasses.fields(base)})
+    return dataclasses.replace(subject, base=scaled)
+
+
+def run_one(subject_seed, distance, observations, size, first_pose="gesture", model=None, config=None,
+            prior_size=False):
     from jaxmocap.synth import AvatarSubject, make_sequence
 
     model = jm.default_model() if model is None else model
     subject = AvatarSubject.random(subject_seed) if subject_seed >= 0 else AvatarSubject()
+    if prior_size:
+        subject = size_matched(subject)
     seq = make_sequence("raising_arms", seed=subject_seed + 100, n_frames=1, width=size[0], height=size[1],
                         subject=subject, distance_mm=distance)
     frame, class_map, angles_true, j_true = seq.frames[0], seq.class_maps[0], seq.angles[0], seq.joints[0]
@@ -177,7 +198,8 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
     # F at the true pose with the default shape and with the subject's own proportions:
     # if the calibration ends below the latter with wrong lengths, F prefers a wrong shape
     a_true, t_true = jnp.asarray(angles_true[None], jnp.float32), jnp.asarray(seq.translation[:1], jnp.float32)
-    F_true = [float(jm.evaluate_poses(a_true, t_true, obs, model=model, camera=seq.camera,
+    cal_model = trunk_model(model, config.trunk_below_vl5_mm)  # the model the calibration's F uses
+    F_true = [float(jm.evaluate_poses(a_true, t_true, obs, model=cal_model, camera=seq.camera,
                                       shape=jnp.asarray(sh, jnp.float32))[0][0])
               for sh in (np.ones((8, 3)), subject_shape(subject))]
     L_est, L_true = lengths(j_est), lengths(j_true)
@@ -217,6 +239,15 @@ def main(argv=None):
                     help="refine pose and shape by BFGS through the soft rasterizer (CalibrationConfig.gradient = "
                          "GRADIENT_SETTINGS)")
     ap.add_argument("--neck", action="store_true", help="calibrate a model with a neck (MeshConfig(neck=True))")
+    ap.add_argument("--prior-size", action="store_true",
+                    help="scale each subject as a whole to the size prior's overall size (size_matched): the "
+                         "proportions still differ by up to +-15 %% per segment, the depth/size ambiguity is gone")
+    ap.add_argument("--trunk-below-vl5", type=float, default=None,
+                    help="CalibrationConfig.trunk_below_vl5_mm: the calibration's model's trunk reaches this far "
+                         "below vl5 (mm; default: the model's own, 320)")
+    ap.add_argument("--taper", default=None, metavar="UPPER,FORE",
+                    help="calibrate a model whose upper arms and forearms taper (MeshConfig.upper_arm_taper, "
+                         "forearm_taper: distal over proximal radius), e.g. 0.82,0.62 (ANSUR II)")
     ap.add_argument("--out", default="results/calibration")
     args = ap.parse_args(argv)
     config = CalibrationConfig(**json.loads(args.config))
@@ -224,13 +255,22 @@ def main(argv=None):
         config = dataclasses.replace(config, arm_proposals=args.arm_proposals)
     if args.gradient:
         config = dataclasses.replace(config, gradient=GRADIENT_SETTINGS)
-    model = jm.BodyModel.build(config=jm.MeshConfig(neck=True)) if args.neck else jm.default_model()
+    if args.trunk_below_vl5 is not None:
+        config = dataclasses.replace(config, trunk_below_vl5_mm=args.trunk_below_vl5)
+    mesh_config = jm.MeshConfig(neck=args.neck)
+    if args.taper:
+        up, fo = (float(v) for v in args.taper.split(","))
+        mesh_config = dataclasses.replace(mesh_config, upper_arm_taper=up, forearm_taper=fo)
+    if mesh_config != jm.MeshConfig():
+        model = jm.BodyModel.build(config=mesh_config)
+    else:
+        model = jm.default_model()
     size = tuple(int(v) for v in args.size.split("x"))
     rows = []
     for s in range(args.subjects):
         for d in (float(v) for v in args.distances.split(",")):
             try:
-                r = run_one(s, d, args.observations, size, args.first_pose, model, config)
+                r = run_one(s, d, args.observations, size, args.first_pose, model, config, args.prior_size)
             except Exception as e:  # a failed calibration is a result too
                 r = dict(subject_seed=s, distance_mm=d, error=f"{type(e).__name__}: {e}")
                 print(f"subject {s} at {d:.0f} mm: FAILED {r['error']}")

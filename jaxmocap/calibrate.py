@@ -40,6 +40,12 @@ depth worse (README, Calibration).  The gradient refinement fits the image plane
 the arms drift in depth (a small tilt barely changes the silhouette);
 ``planar_arms_weight`` adds the fronto-parallel assumption to its cost for such first
 frames (with the model's own label maps: elbows and wrists 20 mm off instead of 35).
+``trunk_below_vl5_mm`` gives the calibration's searches a model with a longer trunk, so
+that a trunk showing below the model's does not stretch the chest.  On the avatar's
+frames of subjects scaled to the prior's overall size, the cactus pose with the
+refinement, the planar prior and a 550 mm trunk gave lengths 4.4 % off on average,
+elbows and wrists 25 mm (README, Calibration: single segments and some depths stay
+outside the issue's tolerances).
 
 Shape adjustment compares the three classes, as pose alignment does
 (``shape_classes="labels"``).  ``"silhouette"`` merges arms and clothes, so that the
@@ -124,6 +130,13 @@ class CalibrationConfig:
     #: added to its cost (0: off).  For first frames whose arms lie in the image plane
     #: (the cactus pose): the silhouette barely changes with a limb's small tilt in depth
     planar_arms_weight: float = 0.0
+    #: the calibration's model has a trunk reaching this far below vl5 (mm; None: the
+    #: tracking model's own, Proportions.chest_below_vl5, 320).  The trunk's lower end
+    #: is no joint and rarely a silhouette edge (trousers, a desk, the frame's bottom):
+    #: where the subject's trunk shows below the model's, the shape search stretches the
+    #: chest (vl5 to skullbase) to cover it.  Only the calibration's searches use it;
+    #: the shape it returns is the same 24 scales for the tracking model
+    trunk_below_vl5_mm: float | None = None
     #: warn above this final F (the first frame is probably not fronto-parallel,
     #: or an arm crosses the body)
     warn_residual: float = 0.35
@@ -143,6 +156,12 @@ class CalibrationConfig:
             raise ValueError("CalibrationConfig.arm_proposals must be >= 0")
         if not self.planar_arms_weight >= 0.0:
             raise ValueError("CalibrationConfig.planar_arms_weight must be >= 0")
+        t = self.trunk_below_vl5_mm
+        if t is not None:
+            if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0.0 < t <= 2000.0:
+                raise ValueError(f"CalibrationConfig.trunk_below_vl5_mm must be None or a length in (0, 2000] mm, "
+                                 f"got {t!r}")
+            object.__setattr__(self, "trunk_below_vl5_mm", float(t))
         if isinstance(self.start_pose, str):
             if self.start_pose not in START_POSES and self.start_pose != "hanging":
                 raise ValueError(f"CalibrationConfig.start_pose must be 'hanging', one of {sorted(START_POSES)} or a "
@@ -252,6 +271,23 @@ def silhouette_observation(observation: Observation) -> Observation:
     return eqx.tree_at(lambda o: o.labels, observation, jnp.where(labels == ARMS, CLOTHES, labels).astype(labels.dtype))
 
 
+_TRUNK_MODELS: list = []
+
+
+def trunk_model(model: BodyModel, below_vl5_mm: float | None) -> BodyModel:
+    """``model`` rebuilt with its trunk reaching ``below_vl5_mm`` below vl5 (the joints
+    and every other surface unchanged); ``model`` itself for None or its own length.
+    Cached, so that the calibration compiles once per (model, length)."""
+    if below_vl5_mm is None or float(below_vl5_mm) == float(model.proportions.chest_below_vl5):
+        return model
+    for m, length, t in _TRUNK_MODELS:
+        if m is model and length == below_vl5_mm:
+            return t
+    t = BodyModel.build(dataclasses.replace(model.proportions, chest_below_vl5=float(below_vl5_mm)), model.config)
+    _TRUNK_MODELS[:] = ([(model, below_vl5_mm, t)] + _TRUNK_MODELS)[:4]
+    return t
+
+
 _STEPS: dict = {}
 #: (parent, child) joint indices of the upper arms and forearms
 _ARM_BONES = np.array([(JOINT_INDEX[f"{s}_{a}"], JOINT_INDEX[f"{s}_{b}"]) for s in "lr"
@@ -352,6 +388,12 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
         g = config.gradient
         soft_rc = RenderConfig(sigma=g.sigma_px)
         lower, upper = shape_pose_box(t0)
+        # the five length scales are normalised to geometric mean 1, so their common
+        # factor changes nothing: a flat direction of the loss, along which BFGS (through
+        # the box's sigmoid, where it is not even straight) drifted the scales towards
+        # the box's bounds.  Holding one of them (the chest's, a box of width 0) fixes
+        # it without restricting the normalised shape: lengths 5.7 -> 4.4 % (README)
+        lower, upper = lower.at[0].set(lw0[0]), upper.at[0].set(lw0[0])
         decode = decode_shape_pose
 
         def loss(q, o):
@@ -412,6 +454,7 @@ def calibrate(
     vs, us = np.nonzero(head)
     uv_head = np.array([us.mean(), vs.mean()])
 
+    model = trunk_model(model, config.trunk_below_vl5_mm)
     known_shape = shape is not None
     shp = default_shape() if shape is None else jnp.asarray(shape, jnp.float32)
     a0 = jnp.asarray(_start_angles(config), jnp.float32)

@@ -48,14 +48,30 @@ class MeshConfig:
     #: trunk alone: 167 mm, 5.3 px), and calibration no better (README, Calibration); the
     #: avatar's shirt reaches higher up the neck than the model's chest top
     neck: bool = False
+    #: radius at the distal end over the radius at the proximal end of the upper arms and
+    #: forearms (1: cylinders, the default); the mean radius stays the Proportions' one.
+    #: Limbs taper (ANSUR II: wrist about 0.62 of the forearm's largest circumference,
+    #: the arm at the elbow about 0.82 of the biceps'); a cylinder fitted to a tapered
+    #: silhouette moves the wrist and elbow to where the widths agree (README, Calibration)
+    upper_arm_taper: float = 1.0
+    forearm_taper: float = 1.0
+
+    def __post_init__(self):
+        for name in ("upper_arm_taper", "forearm_taper"):
+            v = getattr(self, name)
+            if not (0.3 <= v <= 1.0):
+                raise ValueError(f"MeshConfig.{name} must be in [0.3, 1] (distal over proximal radius), got {v!r}")
 
 
 def _capsule(n_around: int, y_top: float, y_bottom: float, rx: float, rz: float, cap_mm: float,
-             n_cyl: int = 2, rings_y: tuple[float, ...] = ()) -> trimesh.Trimesh:
+             n_cyl: int = 2, rings_y: tuple[float, ...] = (), taper: float = 1.0) -> trimesh.Trimesh:
     """An elliptic capsule along body y from y_bottom to y_top (outer extent): a profile
     of two quarter-circle caps (height ``cap_mm``) and a cylinder cut into ``n_cyl``
     rings, plus rings at ``rings_y`` (e.g. a sleeve border), revolved with
-    trimesh.creation.revolve (closed, convex, outward normals)."""
+    trimesh.creation.revolve (closed, outward normals).  With ``taper`` < 1 the radii
+    fall linearly from the top to the bottom end (bottom / top = taper, the mean over
+    the body ``rx``, ``rz``): a frustum between two caps, convex but for a slight kink
+    where the bottom cap meets it."""
     cap = min(cap_mm, (y_top - y_bottom) / 2.0 - 1e-3)
     y0, y1 = y_bottom + cap, y_top - cap  # cylinder extent
     a = np.linspace(-np.pi / 2, 0.0, 3)
@@ -65,6 +81,10 @@ def _capsule(n_around: int, y_top: float, y_bottom: float, rx: float, rz: float,
     ys.update(float(y) for y in rings_y if y0 + 1.0 < y < y1 - 1.0)
     cyl = [(1.0, y) for y in sorted(ys)]
     profile = np.array(bottom + cyl + top)
+    if taper != 1.0:
+        top_scale = 2.0 / (1.0 + taper)
+        frac = np.clip((profile[:, 1] - y0) / max(y1 - y0, 1e-6), 0.0, 1.0)  # 0 at the bottom, 1 at the top
+        profile[:, 0] *= top_scale * (taper + (1.0 - taper) * frac)
     m = trimesh.creation.revolve(profile, sections=n_around)
     # revolve turns the profile about z: map its (x, y, z) to body (x, z, y), scale radii
     v = np.asarray(m.vertices)
@@ -117,9 +137,11 @@ def segment_meshes(proportions: Proportions = Proportions(), config: MeshConfig 
     head = _head_and_neck(n_ell, p, config.neck)
     r_up = p.upper_arm_radius
     sleeve_y = -config.sleeve_fraction * p.upper_arm_length
-    upper = _capsule(n_around, r_up * 0.6, -p.upper_arm_length + 0.3 * r_up, r_up, r_up, r_up, n_cyl, (sleeve_y,))
+    upper = _capsule(n_around, r_up * 0.6, -p.upper_arm_length + 0.3 * r_up, r_up, r_up, r_up, n_cyl, (sleeve_y,),
+                     config.upper_arm_taper)
     r_fo = p.forearm_radius
-    fore = _capsule(n_around, r_fo * 0.5, -p.forearm_length, r_fo * 1.05, r_fo * 0.95, r_fo, n_cyl)
+    fore = _capsule(n_around, r_fo * 0.5, -p.forearm_length, r_fo * 1.05, r_fo * 0.95, r_fo, n_cyl,
+                    taper=config.forearm_taper)
     hand = _ellipsoid(n_ell, (0.0, -p.hand_length / 2.0, 0.0), (p.hand_half_thickness, p.hand_length / 2.0, p.hand_half_width))
     meshes = [chest, head, upper, fore, hand, upper.copy(), fore.copy(), hand.copy()]
     for m in meshes:
