@@ -51,8 +51,9 @@ class MeshConfig:
     #: radius at the distal end over the radius at the proximal end of the upper arms and
     #: forearms (1: cylinders, the default); the mean radius stays the Proportions' one.
     #: Limbs taper (ANSUR II: wrist about 0.62 of the forearm's largest circumference,
-    #: the arm at the elbow about 0.82 of the biceps'); a cylinder fitted to a tapered
-    #: silhouette moves the wrist and elbow to where the widths agree (README, Calibration)
+    #: the arm at the elbow about 0.82 of the biceps').  Measured in the calibration on
+    #: the avatar's frames with 0.82 / 0.62: worse (lengths 5.3 against 4.4 % off; the
+    #: forearms alone 5.2 against 5.9 %; README, Calibration), so the default stays 1
     upper_arm_taper: float = 1.0
     forearm_taper: float = 1.0
 
