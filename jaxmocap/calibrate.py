@@ -246,7 +246,19 @@ def joints_outside_frame(angles, translation, shape, camera: Camera) -> list[str
     return out
 
 
-_SILHOUETTE_MODELS: list = []
+#: variants of a model the calibration renders with, newest first: (model, key, variant)
+_MODEL_VARIANTS: list = []
+
+
+def _model_variant(model: BodyModel, key, build) -> BodyModel:
+    """``build()``, once per (model, key): the calibration's programs are compiled per
+    model, so a variant rebuilt at every calibration would recompile them."""
+    for m, k, v in _MODEL_VARIANTS:
+        if m is model and k == key:
+            return v
+    v = build()
+    _MODEL_VARIANTS[:] = ([(model, key, v)] + _MODEL_VARIANTS)[:8]
+    return v
 
 
 def silhouette_model(model: BodyModel) -> BodyModel:
@@ -254,13 +266,11 @@ def silhouette_model(model: BodyModel) -> BodyModel:
     (cached per model, so the shape search compiles once per model)."""
     import equinox as eqx
 
-    for m, s in _SILHOUETTE_MODELS:
-        if m is model:
-            return s
-    fc = np.where(np.asarray(model.face_class) == ARMS, CLOTHES, model.face_class).astype(np.int32)
-    s = eqx.tree_at(lambda m: m.face_class, model, fc)
-    _SILHOUETTE_MODELS[:] = ([(model, s)] + _SILHOUETTE_MODELS)[:4]
-    return s
+    def build():
+        fc = np.where(np.asarray(model.face_class) == ARMS, CLOTHES, model.face_class).astype(np.int32)
+        return eqx.tree_at(lambda m: m.face_class, model, fc)
+
+    return _model_variant(model, "silhouette", build)
 
 
 def silhouette_observation(observation: Observation) -> Observation:
@@ -271,21 +281,15 @@ def silhouette_observation(observation: Observation) -> Observation:
     return eqx.tree_at(lambda o: o.labels, observation, jnp.where(labels == ARMS, CLOTHES, labels).astype(labels.dtype))
 
 
-_TRUNK_MODELS: list = []
-
-
 def trunk_model(model: BodyModel, below_vl5_mm: float | None) -> BodyModel:
     """``model`` rebuilt with its trunk reaching ``below_vl5_mm`` below vl5 (the joints
     and every other surface unchanged); ``model`` itself for None or its own length.
     Cached, so that the calibration compiles once per (model, length)."""
     if below_vl5_mm is None or float(below_vl5_mm) == float(model.proportions.chest_below_vl5):
         return model
-    for m, length, t in _TRUNK_MODELS:
-        if m is model and length == below_vl5_mm:
-            return t
-    t = BodyModel.build(dataclasses.replace(model.proportions, chest_below_vl5=float(below_vl5_mm)), model.config)
-    _TRUNK_MODELS[:] = ([(model, below_vl5_mm, t)] + _TRUNK_MODELS)[:4]
-    return t
+    length = float(below_vl5_mm)
+    return _model_variant(model, ("trunk", length), lambda: BodyModel.build(
+        dataclasses.replace(model.proportions, chest_below_vl5=length), model.config))
 
 
 _STEPS: dict = {}
