@@ -45,7 +45,11 @@ that a trunk showing below the model's does not stretch the chest.  On the avata
 frames of subjects scaled to the prior's overall size, the cactus pose with the
 refinement, the planar prior and a 550 mm trunk gave lengths 4.4 % off on average,
 elbows and wrists 25 mm (README, Calibration: single segments and some depths stay
-outside the issue's tolerances).
+outside the issue's tolerances).  ``upright_trunk_deg`` bounds the trunk's angles (the
+first frame is upright and faces the camera): free, the searches leaned it up to 30
+degrees to take up the model's mismatch, which moved the hidden root (the depth) up to
+19 % while the shoulders stayed within 1.3 %; bounded to 10 degrees, 24 of 30 depths
+were within 5 % (20 free), with the lengths a little worse (4.8 % against 4.4 %).
 
 Shape adjustment compares the three classes, as pose alignment does
 (``shape_classes="labels"``).  ``"silhouette"`` merges arms and clothes, so that the
@@ -137,6 +141,16 @@ class CalibrationConfig:
     #: chest (vl5 to skullbase) to cover it.  Only the calibration's searches use it;
     #: the shape it returns is the same 24 scales for the tracking model
     trunk_below_vl5_mm: float | None = None
+    #: the first frame is fronto-parallel (thesis 3.3): the trunk's three vl5 angles
+    #: (torsion, roll, tilt) are searched within +- this many degrees of 0, the trunk
+    #: upright and facing the camera (None: their Table 2-1 ranges).  Free, the searches
+    #: leaned one avatar subject's trunk 30 and 22 degrees forwards (at 1 and 1.5 m) to
+    #: take up the model's mismatch with its neck and shoulders, which swung the hidden
+    #: vl5 (the root, whose depth is the model's translation) 19 and 11 % of the distance
+    #: backwards while the shoulders stayed within 1.3 %.  A trunk angle within 0.5
+    #: degrees of the bound warns.  For a camera pitched against the subject, widen it or
+    #: pass None
+    upright_trunk_deg: float | None = None
     #: warn above this final F (the first frame is probably not fronto-parallel,
     #: or an arm crosses the body)
     warn_residual: float = 0.35
@@ -156,12 +170,14 @@ class CalibrationConfig:
             raise ValueError("CalibrationConfig.arm_proposals must be >= 0")
         if not self.planar_arms_weight >= 0.0:
             raise ValueError("CalibrationConfig.planar_arms_weight must be >= 0")
-        t = self.trunk_below_vl5_mm
-        if t is not None:
-            if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0.0 < t <= 2000.0:
-                raise ValueError(f"CalibrationConfig.trunk_below_vl5_mm must be None or a length in (0, 2000] mm, "
-                                 f"got {t!r}")
-            object.__setattr__(self, "trunk_below_vl5_mm", float(t))
+        for name, top, what in (("trunk_below_vl5_mm", 2000.0, "a length in (0, 2000] mm"),
+                                ("upright_trunk_deg", 180.0, "an angle in (0, 180] degrees")):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= top:
+                raise ValueError(f"CalibrationConfig.{name} must be None or {what}, got {v!r}")
+            object.__setattr__(self, name, float(v))
         if isinstance(self.start_pose, str):
             if self.start_pose not in START_POSES and self.start_pose != "hanging":
                 raise ValueError(f"CalibrationConfig.start_pose must be 'hanging', one of {sorted(START_POSES)} or a "
@@ -187,6 +203,8 @@ class CalibrationConfig:
 START_POSES: dict[str, dict[str, float]] = {
     "cactus": {"shoulder_flexion": -90.0, "shoulder_abduct": 90.0, "shoulder_twisting": 0.0, "elbow_flexion": -90.0},
 }
+#: the trunk's angles (Table 2-1) that CalibrationConfig.upright_trunk_deg bounds
+TRUNK_ANGLES = ("vl5_torsion", "vl5_roll", "vl5_tilt")
 #: arm angles whose sign flips between the left and the right arm (Table 2-1's mirrored ranges)
 MIRRORED_ARM_ANGLES = ("shoulder_abduct", "shoulder_twisting")
 
@@ -292,6 +310,19 @@ def trunk_model(model: BodyModel, below_vl5_mm: float | None) -> BodyModel:
         dataclasses.replace(model.proportions, chest_below_vl5=length), model.config))
 
 
+def calibration_pose_box(translation, reg: RegistrationConfig, upright_trunk_deg: float | None):
+    """Bounds (lower, upper) of [20 angles, 3 translation] around ``translation``: the
+    registration's box (Table 2-1), with the trunk's angles (TRUNK_ANGLES) within
+    +- ``upright_trunk_deg`` of 0 (None: their Table 2-1 ranges)."""
+    lower, upper = search_box(translation, reg)
+    if upright_trunk_deg is not None:
+        trunk = jnp.asarray([ANGLE_INDEX[n] for n in TRUNK_ANGLES])
+        u = float(np.radians(upright_trunk_deg))
+        lower = lower.at[trunk].set(jnp.maximum(lower[trunk], -u))
+        upper = upper.at[trunk].set(jnp.minimum(upper[trunk], u))
+    return lower, upper
+
+
 _STEPS: dict = {}
 #: (parent, child) joint indices of the upper arms and forearms
 _ARM_BONES = np.array([(JOINT_INDEX[f"{s}_{a}"], JOINT_INDEX[f"{s}_{b}"]) for s in "lr"
@@ -310,6 +341,10 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
     if key in _STEPS:
         return _STEPS[key][1]
     reg = RegistrationConfig(translation_box_mm=150.0)
+
+    def pose_box(t):
+        return calibration_pose_box(t, reg, config.upright_trunk_deg)
+
     factors = jnp.asarray(config.restart_factors, jnp.float32)
 
     def restarted(fn, x0, base_step, lower, upper, iters, obs):
@@ -334,7 +369,7 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
         return a
 
     def align(a_init, t_init, shape_, obs):
-        lower, upper = search_box(t_init, reg)
+        lower, upper = pose_box(t_init)
         a_init = seed_arms(a_init, t_init, shape_, obs)
         q0 = jnp.clip(pack(a_init, t_init), lower, upper)
 
@@ -352,7 +387,7 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
 
     def shape_pose_box(t):
         """Bounds of [10 shape scales, 20 angles, 3 translation] around translation t."""
-        p_lo, p_hi = search_box(t, reg)
+        p_lo, p_hi = pose_box(t)
         return jnp.concatenate([lo, p_lo]), jnp.concatenate([hi, p_hi])
 
     def decode_shape_pose(x):
@@ -477,9 +512,15 @@ def calibrate(
     step = depths[1] - depths[0]
     fine = np.linspace(depths[k] - step, depths[k] + step, 21)
     trans_f = ray[None, :] * fine[:, None] - offset[None, :]
-    Ff, _ = evaluate_poses(jnp.broadcast_to(a0, (len(fine), N_ANGLES)), jnp.asarray(trans_f, jnp.float32),
+    # padded to the coarse search's batch (repeating the last depth), so that both
+    # searches run one compiled program (a batch size of its own compiles the renderer
+    # again: 20-35 s on 2 cores)
+    n_pad = max(len(depths) - len(fine), 0)
+    trans_p = np.concatenate([trans_f, np.repeat(trans_f[-1:], n_pad, axis=0)])
+    Ff, _ = evaluate_poses(jnp.broadcast_to(a0, (len(trans_p), N_ANGLES)), jnp.asarray(trans_p, jnp.float32),
                            prepared, model=model, camera=camera, shape=shp, config=rc)
-    kf = int(np.argmin(np.asarray(Ff)))
+    Ff = np.asarray(Ff)[: len(fine)]
+    kf = int(np.argmin(Ff))
     t0 = jnp.asarray(trans_f[kf], jnp.float32)
 
     align_j, shape_j, refine_j = _calibration_steps(model, camera, config, rc)
@@ -500,13 +541,22 @@ def calibrate(
             shp, F2, refined = _normalise_shape(lw), float(F3), bool(accepted)
 
     outside = joints_outside_frame(a1, t1, shp, camera)
+    trunk_deg = {n: float(np.degrees(float(a1[ANGLE_INDEX[n]]))) for n in TRUNK_ANGLES}
     report = dict(head_centroid_px=uv_head.tolist(), depth_mm=float(t1[2]), coarse_depth_mm=float(trans_f[kf][2]),
-                  residual_after_translation=float(np.asarray(Ff)[kf]), residual_after_pose=F1,
-                  residual_final=F2, gradient_refined=refined, shape=np.asarray(shp).tolist(), joints_outside_frame=outside)
+                  residual_after_translation=float(Ff[kf]), residual_after_pose=F1,
+                  residual_final=F2, gradient_refined=refined, shape=np.asarray(shp).tolist(), joints_outside_frame=outside,
+                  trunk_angles_deg=trunk_deg)
     if outside and not known_shape:
         warnings.warn(f"calibration: {', '.join(outside)} outside the first frame; the lengths of the segments beyond "
                       "them are not observed (they follow the rest of the body); step back from the camera or "
                       "pass a known shape", RuntimeWarning, stacklevel=2)
+    u = config.upright_trunk_deg
+    at_bound = [n for n, v in trunk_deg.items() if u is not None and abs(v) >= u - 0.5]
+    if at_bound:
+        warnings.warn(f"calibration: the trunk leans against the upright bound (upright_trunk_deg = {u:g}) in "
+                      f"{', '.join(at_bound)}; the subject may not face the camera upright in the first frame, or "
+                      "the camera is pitched: widen CalibrationConfig.upright_trunk_deg or set it to None",
+                      RuntimeWarning, stacklevel=2)
     if F2 > config.warn_residual:
         warnings.warn(f"calibration residual F = {F2:.2f} is high: the first frame may not be fronto-parallel or "
                       "an arm may cross the body; tracking may start from a wrong pose", RuntimeWarning, stacklevel=2)

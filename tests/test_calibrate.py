@@ -151,9 +151,33 @@ def test_config_rejects_bad_settings():
     for bad in (dict(shape_classes="edges"), dict(depth_min_mm=3000.0), dict(shape_min=1.1), dict(shape_rounds=0),
                 dict(arm_proposals=-1), dict(restart_factors=()), dict(planar_arms_weight=-1.0),
                 dict(planar_arms_weight=float("nan")), dict(trunk_below_vl5_mm=0.0),
-                dict(trunk_below_vl5_mm=float("nan"))):
+                dict(trunk_below_vl5_mm=float("nan")), dict(upright_trunk_deg=0.0), dict(upright_trunk_deg=True),
+                dict(upright_trunk_deg=float("nan")), dict(upright_trunk_deg="10")):
         with pytest.raises(ValueError, match="CalibrationConfig"):
             dataclasses.replace(CalibrationConfig(), **bad)
+
+
+def test_upright_trunk_bounds_only_the_trunk_angles():
+    from jaxmocap.body import ANGLE_INDEX
+    from jaxmocap.calibrate import TRUNK_ANGLES, calibration_pose_box
+    from jaxmocap.register import RegistrationConfig, search_box
+
+    reg = RegistrationConfig(translation_box_mm=150.0)
+    t = jnp.asarray([10.0, -20.0, 1500.0])
+    lo0, hi0 = (np.asarray(v) for v in search_box(t, reg))
+    lo, hi = (np.asarray(v) for v in calibration_pose_box(t, reg, 10.0))
+    trunk = [ANGLE_INDEX[n] for n in TRUNK_ANGLES]
+    assert set(TRUNK_ANGLES) == {"vl5_torsion", "vl5_roll", "vl5_tilt"}
+    np.testing.assert_allclose(lo[trunk], np.maximum(lo0[trunk], -np.radians(10.0)), rtol=1e-6)
+    np.testing.assert_allclose(hi[trunk], np.minimum(hi0[trunk], np.radians(10.0)), rtol=1e-6)
+    assert np.all(hi[trunk] - lo[trunk] < hi0[trunk] - lo0[trunk])  # each narrower than Table 2-1
+    rest = np.setdiff1d(np.arange(len(lo)), trunk)
+    np.testing.assert_array_equal(lo[rest], lo0[rest])
+    np.testing.assert_array_equal(hi[rest], hi0[rest])
+    none = calibration_pose_box(t, reg, None)
+    np.testing.assert_array_equal(np.asarray(none[0]), lo0)
+    np.testing.assert_array_equal(np.asarray(none[1]), hi0)
+    assert CalibrationConfig(upright_trunk_deg=10).upright_trunk_deg == 10.0 and CalibrationConfig().upright_trunk_deg is None
 
 
 def test_config_takes_the_gradient_refinement_as_config_or_dict():
@@ -204,17 +228,28 @@ def test_start_pose_presets_and_their_errors():
                                      dict(arm_proposals=16), dict(shape_rounds=2),
                                      dict(gradient={"max_steps": 4}),
                                      dict(gradient={"max_steps": 4}, planar_arms_weight=1.0, start_pose="cactus"),
-                                     dict(trunk_below_vl5_mm=550.0)])
+                                     dict(trunk_below_vl5_mm=550.0), dict(upright_trunk_deg=3.0)])
 def test_calibration_options_run_and_keep_the_contract(options):
     import dataclasses
 
     seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
     obs = jm.observation_from_class_map(seq.class_maps[0])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
         shape, (a, t), report = calibrate(obs, camera=seq.camera, model=jm.default_model(),
                                           config=dataclasses.replace(QUICK, **options))
     assert jm.within_limits(a[None]).all() and np.isfinite(t).all()
+    trunk = report["trunk_angles_deg"]
+    assert set(trunk) == {"vl5_torsion", "vl5_roll", "vl5_tilt"}
+    np.testing.assert_allclose([trunk[n] for n in ("vl5_torsion", "vl5_roll", "vl5_tilt")],
+                               np.degrees(a[:3]), atol=1e-4)
+    leaning = any("upright bound" in str(w.message) for w in caught)
+    if "upright_trunk_deg" in options:
+        u = options["upright_trunk_deg"]
+        assert max(abs(v) for v in trunk.values()) <= u + 1e-3
+        assert leaning == (max(abs(v) for v in trunk.values()) >= u - 0.5)
+    else:
+        assert not leaning
     np.testing.assert_allclose(shape[2:5], shape[5:8])
     assert np.exp(np.mean(np.log(shape[:, 0]))) == pytest.approx(1.0, rel=1e-4)
     assert report["residual_final"] <= report["residual_after_translation"] + 1e-6

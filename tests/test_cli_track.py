@@ -303,13 +303,14 @@ def test_config_file_and_track_json_as_config(run, tmp_path):
         _options.config_from_dict({"calibration": {"start_pose": {"elbow_flexion": 60}}})
     with pytest.raises(SystemExit):
         parse(["x.npz", "--first-pose", "tpose"])
-    # the calibration's longer trunk, from a file and back
-    trunk = _options.config_from_dict({"calibration": {"trunk_below_vl5_mm": 550}})
-    assert trunk.calibration.trunk_below_vl5_mm == 550.0
-    assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(trunk)))) == trunk
-    for bad in ("550", -1, 0):
-        with pytest.raises(ValueError, match="trunk_below_vl5_mm"):
-            _options.config_from_dict({"calibration": {"trunk_below_vl5_mm": bad}})
+    # the calibration's longer trunk and upright bound, from a file and back
+    for name, value in (("trunk_below_vl5_mm", 550), ("upright_trunk_deg", 10)):
+        cfg = _options.config_from_dict({"calibration": {name: value}})
+        assert getattr(cfg.calibration, name) == float(value)
+        assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(cfg)))) == cfg
+        for bad in (str(value), -1, 0):
+            with pytest.raises(ValueError, match=name):
+                _options.config_from_dict({"calibration": {name: bad}})
 
 
 # ---------------------------------------------------------------------------
