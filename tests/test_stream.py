@@ -168,10 +168,16 @@ def test_garbage_from_a_client_is_ignored_and_logged(rng, caplog):
         assert server.wait_for_clients(2, TIMEOUT)
         raw.sendall(b"\x00\xff\xfe binary junk\nGET / HTTP/1.0\n# a comment is fine\n\n" + b"A" * 5000 + b"\nPING\n")
         assert _wait(lambda: any(s.malformed >= 3 for s in server.stats()))
+        # the PING follows the third malformed line: wait for its answer before sending
+        # and closing (under load the server's reader had not reached it yet)
+        data = b""
+        while b"# PONG\n" not in data:
+            chunk = raw.recv(65536)
+            assert chunk, "the server closed the connection without answering the PING"
+            data += chunk
         for t in range(3):
             server.send(t, a)
         server.close()
-        data = b""
         while chunk := raw.recv(65536):
             data += chunk
         raw.close()
