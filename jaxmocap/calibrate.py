@@ -205,6 +205,7 @@ START_POSES: dict[str, dict[str, float]] = {
 }
 #: the trunk's angles (Table 2-1) that CalibrationConfig.upright_trunk_deg bounds
 TRUNK_ANGLES = ("vl5_torsion", "vl5_roll", "vl5_tilt")
+_TRUNK_INDEX = np.array([ANGLE_INDEX[n] for n in TRUNK_ANGLES])
 #: arm angles whose sign flips between the left and the right arm (Table 2-1's mirrored ranges)
 MIRRORED_ARM_ANGLES = ("shoulder_abduct", "shoulder_twisting")
 
@@ -316,8 +317,7 @@ def calibration_pose_box(translation, reg: RegistrationConfig, upright_trunk_deg
     +- ``upright_trunk_deg`` of 0 (None: their Table 2-1 ranges)."""
     lower, upper = search_box(translation, reg)
     if upright_trunk_deg is not None:
-        trunk = jnp.asarray([ANGLE_INDEX[n] for n in TRUNK_ANGLES])
-        u = float(np.radians(upright_trunk_deg))
+        trunk, u = _TRUNK_INDEX, float(np.radians(upright_trunk_deg))
         lower = lower.at[trunk].set(jnp.maximum(lower[trunk], -u))
         upper = upper.at[trunk].set(jnp.minimum(upper[trunk], u))
     return lower, upper
@@ -541,7 +541,7 @@ def calibrate(
             shp, F2, refined = _normalise_shape(lw), float(F3), bool(accepted)
 
     outside = joints_outside_frame(a1, t1, shp, camera)
-    trunk_deg = {n: float(np.degrees(float(a1[ANGLE_INDEX[n]]))) for n in TRUNK_ANGLES}
+    trunk_deg = dict(zip(TRUNK_ANGLES, np.degrees(np.asarray(a1, np.float64)[_TRUNK_INDEX]).tolist()))
     report = dict(head_centroid_px=uv_head.tolist(), depth_mm=float(t1[2]), coarse_depth_mm=float(trans_f[kf][2]),
                   residual_after_translation=float(Ff[kf]), residual_after_pose=F1,
                   residual_final=F2, gradient_refined=refined, shape=np.asarray(shp).tolist(), joints_outside_frame=outside,
@@ -551,7 +551,7 @@ def calibrate(
                       "them are not observed (they follow the rest of the body); step back from the camera or "
                       "pass a known shape", RuntimeWarning, stacklevel=2)
     u = config.upright_trunk_deg
-    at_bound = [n for n, v in trunk_deg.items() if u is not None and abs(v) >= u - 0.5]
+    at_bound = [] if u is None else [n for n, v in trunk_deg.items() if abs(v) >= u - 0.5]
     if at_bound:
         warnings.warn(f"calibration: the trunk leans against the upright bound (upright_trunk_deg = {u:g}) in "
                       f"{', '.join(at_bound)}; the subject may not face the camera upright in the first frame, or "
