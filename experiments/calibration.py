@@ -29,7 +29,11 @@ the depth/size ambiguity, which no single view resolves, no longer enters the ab
 lengths and the depth.
 
 Each row also reports F at the true pose with the default shape and with the subject's
-own proportions, and which elbows and wrists fell outside the frame.  The first
+own proportions, which elbows and wrists fell outside the frame and which parts reached
+its edge.  A posed first frame (``--first-pose cactus`` or ``bent``) is moved so that
+the elbows are centred and the fingertips lie inside the top edge (FIRST_FRAME_MARGIN;
+before 2026-12-17 the sequence's own framing cut raised fingertips off at 1 m).
+``--hand paddle`` calibrates a model whose hands are paddles (``MeshConfig.hand``).  The first
 calibration compiles (about 100 s on 2 cores), the others take about 3 s.
 
 Writes ``results/calibration/calibration.json`` and prints the table.
@@ -49,7 +53,7 @@ import numpy as np
 
 import jaxmocap as jm
 from jaxmocap.body import ANGLE_INDEX, ANGLE_MAX_RAD, ANGLE_MIN_RAD
-from jaxmocap.calibrate import MIRRORED_ARM_ANGLES, START_POSES, CalibrationConfig, calibrate, trunk_model
+from jaxmocap.calibrate import MIRRORED_ARM_ANGLES, START_POSES, CalibrationConfig, calibrate, size_scale, trunk_model
 from jaxmocap.register import GradientConfig
 
 SEGMENTS = {
@@ -81,11 +85,12 @@ def relative_arm_error(j_est, j_true, scale=1.0):
     return float(np.mean(errs))
 
 
-def size_prior_depth_error_pct(subject) -> float:
+def size_prior_depth_error_pct(subject, size_prior: str = "all") -> float:
     """The depth error (% of the distance) that the size prior alone implies: the
-    calibration keeps the geometric-mean length scale of the eight segments at 1, so a
+    calibration keeps the overall size (``calibrate.size_scale``: the geometric-mean
+    length scale of the segments of ``CalibrationConfig.size_prior``) at 1, so a
     subject whose own is s is placed at distance / s."""
-    s = float(np.exp(np.mean(np.log(subject_shape(subject)[:, 0]))))
+    s = float(size_scale(subject_shape(subject), size_prior))
     return 100.0 * (1.0 / s - 1.0)
 
 
@@ -131,27 +136,55 @@ def posed_first_frame(seq, subject, rng, pose_deg):
             mirrored = sign if name in MIRRORED_ARM_ANGLES else 1.0
             a[ANGLE_INDEX[f"{side}_{name}"]] = np.radians(mirrored * deg + rng.uniform(-5.0, 5.0))
     a = np.clip(a, ANGLE_MIN_RAD, ANGLE_MAX_RAD)
-    t = np.asarray(seq.translation[0], np.float64)
-    kin = forward_kinematics(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32), None, subject.proportions_mm())
+    t = np.array(seq.translation[0], np.float64)
+    p = subject.proportions_mm()
+    kin = forward_kinematics(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32), None, p)
+    # the whole subject in view (thesis 3.3: nothing occluded in the first frame): the
+    # sequence's framing puts the head near the top, where raised hands leave the frame
+    # (at 1 m, 5 of 6 subjects' fingertips were cut off), and the subject a little off
+    # the image's centre.  Centre the elbows horizontally, then move the subject down
+    # until the fingertips (the hand's length beyond the wrist, along the forearm) are
+    # FIRST_FRAME_MARGIN of the height inside the top edge
+    ix = {n: i for i, n in enumerate(jm.JOINT_NAMES)}
+    j = np.asarray(kin.joints_cam_mm, np.float64)
+    elbows = j[[ix["l_elbow"], ix["r_elbow"]]]
+    u_mid = float(np.mean(seq.camera.cx + seq.camera.fx * elbows[:, 0] / elbows[:, 2]))
+    t[0] += (seq.camera.cx - u_mid) * float(elbows[:, 2].mean()) / seq.camera.fx
+    kin = forward_kinematics(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32), None, p)
+    j = np.asarray(kin.joints_cam_mm, np.float64)
+    tips = []
+    for side in "lr":
+        w, e = j[ix[f"{side}_wrist"]], j[ix[f"{side}_elbow"]]
+        tips.append(w + p.hand_length * (w - e) / np.linalg.norm(w - e))
+    tips = np.array(tips)
+    v_tip = seq.camera.cy + seq.camera.fy * tips[:, 1] / tips[:, 2]
+    shift_px = FIRST_FRAME_MARGIN * seq.camera.height - float(v_tip.min())
+    if shift_px > 0:
+        t[1] += shift_px * float(tips[np.argmin(v_tip), 2]) / seq.camera.fy
+        kin = forward_kinematics(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32), None, p)
     settings = RenderSettings()
     s = int(settings.supersample)
     bg = room_background(seq.camera.width * s, seq.camera.height * s, 0)
     r = render_frame(build_avatar_mesh(subject, settings), subject, np.asarray(kin.R_cam_segment, np.float64),
                      np.asarray(kin.t_cam_segment_mm, np.float64), seq.camera, bg, Lighting(), settings)
     frame = np.clip(np.rint(r.image_bgr), 0, 255).astype(np.uint8)
-    return frame, r.class_map, a, np.asarray(kin.joints_cam_mm, np.float64)
+    return frame, r.class_map, a, t, np.asarray(kin.joints_cam_mm, np.float64)
+
+
+#: posed first frames keep the fingertips this fraction of the image height inside the top
+FIRST_FRAME_MARGIN = 0.04
 
 
 #: the calibration's gradient refinement as measured (README): 60 BFGS steps, tight tolerances
 GRADIENT_SETTINGS = GradientConfig(max_steps=60, rtol=1e-5, atol=1e-6)
 
 
-def size_matched(subject):
+def size_matched(subject, size_prior: str = "all"):
     """The same subject scaled as a whole so that its overall size is the size prior's
-    (the geometric-mean length scale of the eight segments over the default is 1): its
-    proportions, and so their +-15 % per segment, are kept; only the depth/size
-    ambiguity, which no single view resolves, is taken away."""
-    s = float(np.exp(np.mean(np.log(subject_shape(subject)[:, 0]))))
+    (``calibrate.size_scale`` of its shape is 1, for the calibration's
+    ``size_prior``): its proportions, and so their +-15 % per segment, are kept; only
+    the depth/size ambiguity, which no single view resolves, is taken away."""
+    s = float(size_scale(subject_shape(subject), size_prior))
     base = subject.base
     scaled = dataclasses.replace(base, **{f.name: getattr(base, f.name) / s for f in dataclasses.fields(base)})
     return dataclasses.replace(subject, base=scaled)
@@ -162,17 +195,18 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
     from jaxmocap.synth import AvatarSubject, make_sequence
 
     model = jm.default_model() if model is None else model
+    config = config or CalibrationConfig()
     subject = AvatarSubject.random(subject_seed) if subject_seed >= 0 else AvatarSubject()
     if prior_size:
-        subject = size_matched(subject)
+        subject = size_matched(subject, config.size_prior)
     seq = make_sequence("raising_arms", seed=subject_seed + 100, n_frames=1, width=size[0], height=size[1],
                         subject=subject, distance_mm=distance)
     frame, class_map, angles_true, j_true = seq.frames[0], seq.class_maps[0], seq.angles[0], seq.joints[0]
-    config = config or CalibrationConfig()
+    t_true = np.asarray(seq.translation[0], np.float64)
     if first_pose != "gesture":
         pose_deg, start_pose = FIRST_POSES[first_pose]
-        frame, class_map, angles_true, j_true = posed_first_frame(seq, subject, np.random.default_rng(subject_seed),
-                                                                  pose_deg)
+        frame, class_map, angles_true, t_true, j_true = posed_first_frame(seq, subject, np.random.default_rng(subject_seed),
+                                                                          pose_deg)
         config = dataclasses.replace(config, start_pose=start_pose)
     if observations == "model":
         # the model's own rendering at the subject's proportions: the model can take the
@@ -180,7 +214,7 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
         from jaxmocap.render import render_labels
 
         sh = jnp.asarray(subject_shape(subject), jnp.float32)
-        a_, t_ = jnp.asarray(angles_true, jnp.float32), jnp.asarray(seq.translation[0], jnp.float32)
+        a_, t_ = jnp.asarray(angles_true, jnp.float32), jnp.asarray(t_true, jnp.float32)
         obs = jm.observation_from_class_map(np.asarray(render_labels(a_, t_, model=model,
                                                                      camera=seq.camera, shape=sh)))
         j_true = np.asarray(jm.joints_cam_mm(a_, t_, sh))
@@ -197,16 +231,16 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
                                         jnp.asarray(shape, jnp.float32)))
     # F at the true pose with the default shape and with the subject's own proportions:
     # if the calibration ends below the latter with wrong lengths, F prefers a wrong shape
-    a_true, t_true = jnp.asarray(angles_true[None], jnp.float32), jnp.asarray(seq.translation[:1], jnp.float32)
+    a_true_b, t_true_b = jnp.asarray(angles_true[None], jnp.float32), jnp.asarray(t_true[None], jnp.float32)
     cal_model = trunk_model(model, config.trunk_below_vl5_mm)  # the model the calibration's F uses
-    F_true = [float(jm.evaluate_poses(a_true, t_true, obs, model=cal_model, camera=seq.camera,
+    F_true = [float(jm.evaluate_poses(a_true_b, t_true_b, obs, model=cal_model, camera=seq.camera,
                                       shape=jnp.asarray(sh, jnp.float32))[0][0])
               for sh in (np.ones((8, 3)), subject_shape(subject))]
     L_est, L_true = lengths(j_est), lengths(j_true)
     len_err = {k: 100.0 * (L_est[k] / L_true[k] - 1.0) for k in L_est}
     scale = np.exp(np.mean([np.log(L_est[k] / L_true[k]) for k in L_est]))
     prop_err = {k: 100.0 * (L_est[k] / (scale * L_true[k]) - 1.0) for k in L_est}
-    depth_true = float(seq.translation[0, 2])
+    depth_true = float(t_true[2])
     return dict(
         subject_seed=subject_seed, distance_mm=distance, first_pose=first_pose, subject=subject.scales(), seconds=secs,
         length_err_pct=len_err, proportion_err_pct=prop_err, global_scale=float(scale),
@@ -214,9 +248,10 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
         depth_err_pct=100.0 * float(tr[2] - depth_true) / depth_true,
         arm_err_rel_shoulders_mm=relative_arm_error(j_est, j_true),
         arm_err_scale_free_mm=relative_arm_error(j_est, j_true, scale),
-        size_prior_depth_err_pct=size_prior_depth_error_pct(subject), residual=report["residual_final"],
+        size_prior_depth_err_pct=size_prior_depth_error_pct(subject, config.size_prior), residual=report["residual_final"],
         F_true_pose_default_shape=F_true[0], F_true_pose_subject_shape=F_true[1],
-        joints_outside_frame=report["joints_outside_frame"], gradient_refined=report["gradient_refined"],
+        joints_outside_frame=report["joints_outside_frame"], parts_at_frame_border=report["parts_at_frame_border"],
+        gradient_refined=report["gradient_refined"], shape_est=np.asarray(shape).tolist(), shape_subject=subject_shape(subject).tolist(),
     )
 
 
@@ -239,6 +274,8 @@ def main(argv=None):
                     help="refine pose and shape by BFGS through the soft rasterizer (CalibrationConfig.gradient = "
                          "GRADIENT_SETTINGS)")
     ap.add_argument("--neck", action="store_true", help="calibrate a model with a neck (MeshConfig(neck=True))")
+    ap.add_argument("--hand", choices=("ellipsoid", "paddle"), default="ellipsoid",
+                    help="the model's hand surface (MeshConfig.hand)")
     ap.add_argument("--prior-size", action="store_true",
                     help="scale each subject as a whole to the size prior's overall size (size_matched): the "
                          "proportions still differ by up to +-15 %% per segment, the depth/size ambiguity is gone")
@@ -257,7 +294,7 @@ def main(argv=None):
         config = dataclasses.replace(config, gradient=GRADIENT_SETTINGS)
     if args.trunk_below_vl5 is not None:
         config = dataclasses.replace(config, trunk_below_vl5_mm=args.trunk_below_vl5)
-    mesh_config = jm.MeshConfig(neck=args.neck)
+    mesh_config = jm.MeshConfig(neck=args.neck, hand=args.hand)
     if args.taper:
         up, fo = (float(v) for v in args.taper.split(","))
         mesh_config = dataclasses.replace(mesh_config, upper_arm_taper=up, forearm_taper=fo)

@@ -59,8 +59,10 @@ classes, -7 % with silhouettes), but over the whole calibration it was no better
 (``experiments/calibration.py``: 6.6 % mean length error against 6.2 %), so it is an
 option.  What F cannot tell: where the elbow
 lies along a nearly straight arm, where the wrist lies between forearm and hand (one
-skin blob), the trunk's length to the hidden vl5, and any segment whose far end is
-outside the frame (reported in ``joints_outside_frame``, with a warning).
+skin blob), the trunk's length to the hidden vl5, any segment whose far end is
+outside the frame (reported in ``joints_outside_frame``, with a warning), and how long
+a hand is that the frame's edge cuts off, and with it the forearm
+(``parts_at_frame_border``, with a warning).
 """
 
 from __future__ import annotations
@@ -151,11 +153,21 @@ class CalibrationConfig:
     #: degrees of the bound warns.  For a camera pitched against the subject, widen it or
     #: pass None
     upright_trunk_deg: float | None = None
+    #: which segments' lengths set the overall size, kept at the default adult's (the
+    #: depth/size ambiguity): "all" (the eight segments) or "bones" (the chest, upper
+    #: arms and forearms: the skeleton's lengths, so that an error in the head's or
+    #: hands' scales, whose outlines are the least like the model's, does not rescale
+    #: the skeleton and the depth).  Measured on the avatar's cactus frames (README,
+    #: Calibration): "bones" was worse (lengths 5.8 against 5.1 % off), so "all" stays
+    size_prior: str = "all"
     #: warn above this final F (the first frame is probably not fronto-parallel,
     #: or an arm crosses the body)
     warn_residual: float = 0.35
 
     def __post_init__(self):
+        if self.size_prior not in SIZE_SEGMENTS:
+            raise ValueError(f"CalibrationConfig.size_prior must be one of {sorted(SIZE_SEGMENTS)}, "
+                             f"got {self.size_prior!r}")
         if self.shape_classes not in ("silhouette", "labels"):
             raise ValueError(f"CalibrationConfig.shape_classes must be 'silhouette' or 'labels', "
                              f"got {self.shape_classes!r}")
@@ -244,10 +256,24 @@ _SHAPE_GROUP = np.array([0, 1, 2, 3, 4, 2, 3, 4])
 N_SHAPE_PARAMS = 2 * 5
 
 
-def _normalise_shape(lw: jnp.ndarray) -> jnp.ndarray:
-    """(10,) searched (length, width) scales -> (8, 3) shape with geometric-mean length 1."""
+#: the segments whose length scales set the overall size (CalibrationConfig.size_prior):
+#: "all", the eight segments; "bones", the chest and the arms' two bones, whose lengths
+#: are the skeleton's
+SIZE_SEGMENTS = {"all": tuple(range(8)), "bones": (0, 2, 3, 5, 6)}
+
+
+def size_scale(shape, size_prior: str = "all"):
+    """The overall size of an (8, 3) shape over the default's: the geometric mean of the
+    length scales (column 0) of ``SIZE_SEGMENTS[size_prior]`` (1 for every shape the
+    calibration returns: the size comes from the prior)."""
+    seg = np.asarray(SIZE_SEGMENTS[size_prior])
+    return jnp.exp(jnp.mean(jnp.log(jnp.asarray(shape)[seg, 0])))
+
+
+def _normalise_shape(lw: jnp.ndarray, size_prior: str = "all") -> jnp.ndarray:
+    """(10,) searched (length, width) scales -> (8, 3) shape of size_scale 1."""
     lw = jnp.asarray(lw).reshape(5, 2)[_SHAPE_GROUP]
-    length = lw[:, 0] / jnp.exp(jnp.mean(jnp.log(lw[:, 0])))
+    length = lw[:, 0] / size_scale(lw, size_prior)
     width = lw[:, 1]
     return jnp.stack([length, width, width], axis=-1)
 
@@ -262,6 +288,21 @@ def joints_outside_frame(angles, translation, shape, camera: Camera) -> list[str
         u, v = uv[JOINT_INDEX[name]]
         if not (0 <= u < camera.width and 0 <= v < camera.height):
             out.append(name)
+    return out
+
+
+def parts_at_frame_border(labels) -> dict[str, list[str]]:
+    """Which of the head and the arms (skin) reach which edges of the image
+    ("top", "bottom", "left", "right"): {"head": [...], "arms": [...]}, the parts that
+    reach none left out (the clothed trunk is usually cut by the frame's bottom and is
+    not listed)."""
+    labels = np.asarray(labels)
+    rims = {"top": labels[0], "bottom": labels[-1], "left": labels[:, 0], "right": labels[:, -1]}
+    out = {}
+    for part, cls in (("head", HEAD), ("arms", ARMS)):
+        edges = [edge for edge, rim in rims.items() if (rim == cls).any()]
+        if edges:
+            out[part] = edges
     return out
 
 
@@ -414,7 +455,7 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
             def one(x):
                 lw, a, t = decode(x)
                 return evaluate_prepared(a[None], t[None], o, model=shape_model, camera=camera,
-                                         shape=_normalise_shape(lw), config=rc)[0][0]
+                                         shape=_normalise_shape(lw, config.size_prior), config=rc)[0][0]
             return jax.vmap(one)(points)
 
         x, _ = restarted(cost, x0, step, lower, upper, config.shape_iters, shape_obs)
@@ -437,7 +478,7 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
 
         def loss(q, o):
             lw, a, t = decode(q)
-            shape_ = _normalise_shape(lw)
+            shape_ = _normalise_shape(lw, config.size_prior)
             F, D = soft_costs_prepared(a, t, shape_, o, model=model, camera=camera, config=soft_rc)
             if not config.planar_arms_weight:
                 return F + g.edge_weight * D
@@ -448,8 +489,8 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
 
         def hard(q):
             lw, a, t = decode(q)
-            F, D = evaluate_prepared(a[None], t[None], obs, model=model, camera=camera, shape=_normalise_shape(lw),
-                                     config=rc)
+            F, D = evaluate_prepared(a[None], t[None], obs, model=model, camera=camera,
+                                     shape=_normalise_shape(lw, config.size_prior), config=rc)
             return F[0], D[0]
 
         q0 = jnp.concatenate([lw0, pack(a0, t0)])
@@ -533,23 +574,30 @@ def calibrate(
                                              if config.shape_classes == "silhouette" else observation)
         for _ in range(config.shape_rounds):
             lw, a1, t1 = shape_j(a1, t1, shape_prepared)
-            shp = _normalise_shape(lw)
+            shp = _normalise_shape(lw, config.size_prior)
             (a1, t1), F2 = align_j(a1, t1, shp, prepared)
         F2 = float(F2)
         if refine_j is not None:
             lw, a1, t1, F3, accepted = refine_j(lw, a1, t1, prepared)
-            shp, F2, refined = _normalise_shape(lw), float(F3), bool(accepted)
+            shp, F2, refined = _normalise_shape(lw, config.size_prior), float(F3), bool(accepted)
 
     outside = joints_outside_frame(a1, t1, shp, camera)
+    at_border = parts_at_frame_border(labels)
     trunk_deg = dict(zip(TRUNK_ANGLES, np.degrees(np.asarray(a1, np.float64)[_TRUNK_INDEX]).tolist()))
     report = dict(head_centroid_px=uv_head.tolist(), depth_mm=float(t1[2]), coarse_depth_mm=float(trans_f[kf][2]),
                   residual_after_translation=float(Ff[kf]), residual_after_pose=F1,
                   residual_final=F2, gradient_refined=refined, shape=np.asarray(shp).tolist(), joints_outside_frame=outside,
-                  trunk_angles_deg=trunk_deg)
+                  parts_at_frame_border=at_border, trunk_angles_deg=trunk_deg)
     if outside and not known_shape:
         warnings.warn(f"calibration: {', '.join(outside)} outside the first frame; the lengths of the segments beyond "
                       "them are not observed (they follow the rest of the body); step back from the camera or "
                       "pass a known shape", RuntimeWarning, stacklevel=2)
+    if at_border and not known_shape:
+        edges = ", ".join(f"{part} at the {edge}" for part, edges_ in at_border.items() for edge in edges_)
+        warnings.warn(f"calibration: the first frame's segmentation reaches the frame's edge ({edges}); what lies "
+                      "beyond it is not observed (a cut-off hand takes the forearm's length with it): centre the "
+                      "subject in the view with some room around the head and hands, or pass a known shape",
+                      RuntimeWarning, stacklevel=2)
     u = config.upright_trunk_deg
     at_bound = [] if u is None else [n for n, v in trunk_deg.items() if abs(v) >= u - 0.5]
     if at_bound:

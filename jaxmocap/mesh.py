@@ -56,8 +56,21 @@ class MeshConfig:
     #: forearms alone 5.2 against 5.9 %; README, Calibration), so the default stays 1
     upper_arm_taper: float = 1.0
     forearm_taper: float = 1.0
+    #: the hand's surface: "ellipsoid" (the default) or "paddle", a capsule of the
+    #: same length and width whose ends are rounded over ``hand_cap_fraction`` of the
+    #: half-width (a flat hand with the fingers together, as a rounded rectangle).  The
+    #: ellipse's outline covers less of the hand's: at the true pose on the avatar's
+    #: frames F was least with the forearm 2.5-5 % too short and the hand too long, with
+    #: the paddle 2.5-5 % too long.  In the whole calibration the paddle was no better
+    #: (README, Calibration), so the default stays
+    hand: str = "ellipsoid"
+    hand_cap_fraction: float = 1.0
 
     def __post_init__(self):
+        if self.hand not in ("ellipsoid", "paddle"):
+            raise ValueError(f"MeshConfig.hand must be 'ellipsoid' or 'paddle', got {self.hand!r}")
+        if not (0.1 <= self.hand_cap_fraction <= 2.0):
+            raise ValueError(f"MeshConfig.hand_cap_fraction must be in [0.1, 2], got {self.hand_cap_fraction!r}")
         for name in ("upper_arm_taper", "forearm_taper"):
             v = getattr(self, name)
             if not (0.3 <= v <= 1.0):
@@ -143,7 +156,12 @@ def segment_meshes(proportions: Proportions = Proportions(), config: MeshConfig 
     r_fo = p.forearm_radius
     fore = _capsule(n_around, r_fo * 0.5, -p.forearm_length, r_fo * 1.05, r_fo * 0.95, r_fo, n_cyl,
                     taper=config.forearm_taper)
-    hand = _ellipsoid(n_ell, (0.0, -p.hand_length / 2.0, 0.0), (p.hand_half_thickness, p.hand_length / 2.0, p.hand_half_width))
+    if config.hand == "paddle":
+        hand = _capsule(n_around, 0.0, -p.hand_length, p.hand_half_thickness, p.hand_half_width,
+                        config.hand_cap_fraction * p.hand_half_width, n_cyl)
+    else:
+        hand = _ellipsoid(n_ell, (0.0, -p.hand_length / 2.0, 0.0), (p.hand_half_thickness, p.hand_length / 2.0,
+                                                                     p.hand_half_width))
     meshes = [chest, head, upper, fore, hand, upper.copy(), fore.copy(), hand.copy()]
     for m in meshes:
         m.fix_normals()

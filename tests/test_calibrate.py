@@ -13,8 +13,10 @@ from jaxmocap.calibrate import (
     _normalise_shape,
     calibrate,
     joints_outside_frame,
+    parts_at_frame_border,
     silhouette_model,
     silhouette_observation,
+    size_scale,
 )
 from jaxmocap.synth import make_sequence
 
@@ -41,13 +43,35 @@ def test_frame_without_a_head_is_a_clear_error():
 
 def test_shape_search_is_symmetric_and_keeps_the_size_prior():
     lw = jnp.asarray([1.1, 0.9, 0.8, 1.2, 1.25, 1.0, 0.95, 1.05, 1.3, 0.8])
-    s = np.asarray(_normalise_shape(lw))
-    assert s.shape == (8, 3)
-    np.testing.assert_allclose(s[2:5], s[5:8])  # left arm == right arm
-    assert np.exp(np.mean(np.log(s[:, 0]))) == pytest.approx(1.0, rel=1e-5)  # overall size from the prior
-    np.testing.assert_allclose(s[:, 1], s[:, 2])  # depth follows width
-    # length ratios between segments are kept
-    assert s[2, 0] / s[0, 0] == pytest.approx(1.25 / 1.1, rel=1e-5)
+    bones = [0, 2, 3, 5, 6]  # chest, upper arms, forearms
+    for prior, segments in (("bones", bones), ("all", list(range(8)))):
+        s = np.asarray(_normalise_shape(lw, prior))
+        assert s.shape == (8, 3)
+        np.testing.assert_allclose(s[2:5], s[5:8])  # left arm == right arm
+        # overall size from the prior: the geometric mean over the prior's segments
+        assert np.exp(np.mean(np.log(s[segments, 0]))) == pytest.approx(1.0, rel=1e-5)
+        assert float(size_scale(s, prior)) == pytest.approx(1.0, rel=1e-5)
+        np.testing.assert_allclose(s[:, 1], s[:, 2])  # depth follows width
+        # length ratios between segments are kept
+        assert s[2, 0] / s[0, 0] == pytest.approx(1.25 / 1.1, rel=1e-5)
+        assert s[4, 0] / s[0, 0] == pytest.approx(1.3 / 1.1, rel=1e-5)
+    # with "bones" the head's and hands' lengths do not rescale the skeleton
+    big_hands = lw.at[8].set(1.3 * 1.2)
+    np.testing.assert_allclose(np.asarray(_normalise_shape(big_hands, "bones"))[[0, 2, 3]],
+                               np.asarray(_normalise_shape(lw, "bones"))[[0, 2, 3]], rtol=1e-6)
+    assert not np.allclose(np.asarray(_normalise_shape(big_hands))[0], np.asarray(_normalise_shape(lw))[0], rtol=1e-3)
+
+
+def test_parts_at_frame_border_names_the_cut_parts():
+    labels = np.zeros((30, 40), np.int32)
+    labels[5:25, 15:25] = jm.CLOTHES
+    labels[25:, 16:24] = jm.CLOTHES  # the trunk cut by the bottom: not listed
+    labels[2:6, 18:22] = jm.HEAD
+    assert parts_at_frame_border(labels) == {}
+    labels[0:4, 5:8] = jm.ARMS  # a raised hand cut by the top
+    labels[10:14, 36:40] = jm.ARMS  # an arm reaching the right edge
+    labels[0:2, 19:21] = jm.HEAD
+    assert parts_at_frame_border(labels) == {"head": ["top"], "arms": ["top", "right"]}
 
 
 def test_silhouette_model_merges_arms_into_clothes():
@@ -101,6 +125,36 @@ def test_tapered_limbs_keep_their_mean_radius():
             jm.MeshConfig(forearm_taper=bad)
 
 
+def test_paddle_hand_fills_more_of_its_rectangle_at_the_same_extent():
+    # MeshConfig(hand="paddle"): a capsule hand of the ellipsoid's length, width and
+    # thickness, whose outline (palm towards the camera: body y by z) is a rounded rectangle
+    p = jm.Proportions()
+    paddle = jm.BodyModel.build(config=jm.MeshConfig(hand="paddle")).segment_trimesh(4)
+    ellipsoid = jm.default_model().segment_trimesh(4)
+    assert paddle.is_watertight and paddle.is_winding_consistent and paddle.is_convex
+    for m, tol_mm in ((paddle, 0.5), (ellipsoid, 5.0)):  # the coarse uv-sphere stops short of its poles
+        np.testing.assert_allclose(m.bounds[:, 1], [-p.hand_length, 0.0], atol=tol_mm)
+        np.testing.assert_allclose(m.bounds[1, [0, 2]], [p.hand_half_thickness, p.hand_half_width], rtol=0.06)
+
+    def outline_area(m):  # area of the hand's projection along body x
+        import cv2
+        yz = np.asarray(m.vertices)[:, [1, 2]].astype(np.float32)
+        return cv2.contourArea(cv2.convexHull(yz))
+
+    rect = p.hand_length * 2 * p.hand_half_width
+    # an ellipse covers at most pi/4 of its rectangle (the polygon less); a stadium with
+    # semicircular ends 1 - (1 - pi/4) 2w/L, 0.90 for the default hand (its polygon less)
+    stadium = 1 - (1 - np.pi / 4) * 2 * p.hand_half_width / p.hand_length
+    assert outline_area(ellipsoid) / rect < np.pi / 4
+    assert 0.8 < outline_area(paddle) / rect < stadium
+    assert outline_area(paddle) > 1.1 * outline_area(ellipsoid)
+    for bad in ("mitten", None):
+        with pytest.raises(ValueError, match="MeshConfig.hand"):
+            jm.MeshConfig(hand=bad)
+    with pytest.raises(ValueError, match="hand_cap_fraction"):
+        jm.MeshConfig(hand_cap_fraction=0.0)
+
+
 def test_size_matched_subjects_keep_their_proportions():
     # experiments/calibration.py --prior-size: a subject scaled as a whole to the size
     # prior's overall size; its proportions (the ratios between its segments) are kept
@@ -116,6 +170,28 @@ def test_size_matched_subjects_keep_their_proportions():
         k = s1[0, 0] / s0[0, 0]
         np.testing.assert_allclose(s1, k * s0, rtol=1e-9)  # every dimension by the same factor
         assert abs(E.size_prior_depth_error_pct(subject)) > 0.05  # the drawn subjects are not of the prior's size
+
+
+def test_posed_first_frames_keep_the_raised_hands_in_view():
+    # experiments/calibration.py: the cactus first frame at 1 m, where the sequence's own
+    # framing (head near the top) cut the fingertips off, is moved down and centred
+    from jaxmocap.synth import AvatarSubject
+
+    E = _experiment()
+    subject = E.size_matched(AvatarSubject.random(3))
+    seq = make_sequence("raising_arms", seed=103, n_frames=1, width=160, height=120, subject=subject,
+                        distance_mm=1000.0)
+    frame, cmap, a, t, j = E.posed_first_frame(seq, subject, np.random.default_rng(3), E.FIRST_POSES["cactus"][0])
+    assert frame.shape == (120, 160, 3) and cmap.shape == (120, 160)
+    assert "top" not in sum(parts_at_frame_border(cmap).values(), [])
+    rows = np.nonzero((cmap > 0).any(axis=1))[0]
+    assert rows.min() >= round(E.FIRST_FRAME_MARGIN * 120) - 1
+    assert t[2] == seq.translation[0, 2] and t[1] > seq.translation[0, 1]  # moved down, not nearer
+    ix = {n: i for i, n in enumerate(jm.JOINT_NAMES)}
+    u = seq.camera.cx + seq.camera.fx * j[[ix["l_elbow"], ix["r_elbow"]], 0] / j[[ix["l_elbow"], ix["r_elbow"]], 2]
+    assert u.mean() == pytest.approx(seq.camera.cx, abs=0.5)  # the elbows centred
+    np.testing.assert_allclose(j, np.asarray(jm.joints_cam_mm(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32),
+                                                              None, subject.proportions_mm())), atol=0.05)
 
 
 def test_joints_outside_frame_names_the_cut_joints():
@@ -143,6 +219,7 @@ def test_quick_calibration_finds_the_depth_and_reports():
     assert abs(report["depth_mm"] - depth) < 0.10 * depth  # searched over 0.8-3 m
     assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
     assert report["joints_outside_frame"] == []
+    assert report["parts_at_frame_border"] == parts_at_frame_border(seq.class_maps[0])
 
 
 def test_config_rejects_bad_settings():
@@ -152,7 +229,7 @@ def test_config_rejects_bad_settings():
                 dict(arm_proposals=-1), dict(restart_factors=()), dict(planar_arms_weight=-1.0),
                 dict(planar_arms_weight=float("nan")), dict(trunk_below_vl5_mm=0.0),
                 dict(trunk_below_vl5_mm=float("nan")), dict(upright_trunk_deg=0.0), dict(upright_trunk_deg=True),
-                dict(upright_trunk_deg=float("nan")), dict(upright_trunk_deg="10")):
+                dict(upright_trunk_deg=float("nan")), dict(upright_trunk_deg="10"), dict(size_prior="stature")):
         with pytest.raises(ValueError, match="CalibrationConfig"):
             dataclasses.replace(CalibrationConfig(), **bad)
 
@@ -228,7 +305,8 @@ def test_start_pose_presets_and_their_errors():
                                      dict(arm_proposals=16), dict(shape_rounds=2),
                                      dict(gradient={"max_steps": 4}),
                                      dict(gradient={"max_steps": 4}, planar_arms_weight=1.0, start_pose="cactus"),
-                                     dict(trunk_below_vl5_mm=550.0), dict(upright_trunk_deg=3.0)])
+                                     dict(trunk_below_vl5_mm=550.0), dict(upright_trunk_deg=3.0),
+                                     dict(size_prior="bones")])
 def test_calibration_options_run_and_keep_the_contract(options):
     import dataclasses
 
@@ -251,7 +329,10 @@ def test_calibration_options_run_and_keep_the_contract(options):
     else:
         assert not leaning
     np.testing.assert_allclose(shape[2:5], shape[5:8])
-    assert np.exp(np.mean(np.log(shape[:, 0]))) == pytest.approx(1.0, rel=1e-4)
+    assert float(size_scale(shape, options.get("size_prior", "all"))) == pytest.approx(1.0, rel=1e-4)
+    border = parts_at_frame_border(seq.class_maps[0])
+    assert report["parts_at_frame_border"] == border
+    assert any("reaches the frame's edge" in str(w.message) for w in caught) == bool(border)
     assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
     assert report["gradient_refined"] in ((False,) if "gradient" not in options else (False, True))
 
