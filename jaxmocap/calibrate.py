@@ -267,7 +267,8 @@ def size_scale(shape, size_prior: str = "all"):
     length scales (column 0) of ``SIZE_SEGMENTS[size_prior]`` (1 for every shape the
     calibration returns: the size comes from the prior)."""
     seg = np.asarray(SIZE_SEGMENTS[size_prior])
-    return jnp.exp(jnp.mean(jnp.log(jnp.asarray(shape)[seg, 0])))
+    xp = np if isinstance(shape, np.ndarray) else jnp  # NumPy in float64, traced arrays in JAX
+    return xp.exp(xp.mean(xp.log(shape[seg, 0])))
 
 
 def _normalise_shape(lw: jnp.ndarray, size_prior: str = "all") -> jnp.ndarray:
@@ -370,17 +371,41 @@ _ARM_BONES = np.array([(JOINT_INDEX[f"{s}_{a}"], JOINT_INDEX[f"{s}_{b}"]) for s 
                        for a, b in (("shoulder", "elbow"), ("elbow", "wrist"))])
 
 
+#: CalibrationConfig fields that the pose-alignment and shape-search programs do not read
+_NOT_IN_SEARCH = ("gradient", "planar_arms_weight", "depth_min_mm", "depth_max_mm", "depth_steps", "adjust_shape",
+                  "start_pose", "start_abduct_deg", "start_elbow_deg", "trunk_below_vl5_mm", "warn_residual")
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(CalibrationConfig)}
+
+
 def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc):
-    """The compiled pose-alignment and shape-search programs, cached per (model, camera,
-    config, render config): the observation is an argument, so a second calibration
-    with the same camera (the next sequence, the next subject) does not recompile."""
+    """The compiled (pose alignment, shape search, gradient refinement or None), cached
+    per (model, camera, config, render config): the observation is an argument, so a
+    second calibration with the same camera (the next sequence, the next subject) does
+    not recompile.  The first two are cached per the fields they read: two configs that
+    differ only elsewhere (the gradient refinement, say) share them, so that one process
+    never compiles the same program twice as two jitted functions (the second one is
+    read back from the persistent compilation cache, and with jaxlib 0.10.2 on the CPU
+    reading back a program that this process has already loaded aborted it)."""
+    search = dataclasses.replace(config, **{n: _DEFAULTS[n] for n in _NOT_IN_SEARCH})
+    key_search, key = (id(model), camera.cache_key(), search, rc), (id(model), camera.cache_key(), config, rc)
+    if key not in _STEPS:
+        if key_search not in _STEPS:
+            align, shape_search, _ = _build_steps(model, camera, search, rc)
+            _STEPS[key_search] = (model, (jax.jit(align), jax.jit(shape_search), None))
+        steps = _STEPS[key_search][1]
+        if config.gradient is not None:
+            steps = steps[:2] + (jax.jit(_build_steps(model, camera, config, rc)[2]),)
+        _STEPS[key] = (model, steps)
+    return _STEPS[key][1]
+
+
+def _build_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc):
+    """(align, shape_search, refine), not yet jitted (refine None without the gradient
+    refinement)."""
     from .costs import evaluate_prepared
     from .render import RenderConfig
     from .render.soft import soft_costs_prepared
 
-    key = (id(model), camera.cache_key(), config, rc)
-    if key in _STEPS:
-        return _STEPS[key][1]
     reg = RegistrationConfig(translation_box_mm=150.0)
 
     def pose_box(t):
@@ -500,9 +525,7 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
         q = jnp.where(better, q1, q0)
         return decode(q) + (jnp.where(better, F1, F0), better)
 
-    fns = (jax.jit(align), jax.jit(shape_search), jax.jit(refine) if config.gradient is not None else None)
-    _STEPS[key] = (model, fns)
-    return fns
+    return align, shape_search, (refine if config.gradient is not None else None)
 
 
 def calibrate(

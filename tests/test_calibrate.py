@@ -209,8 +209,8 @@ def test_quick_calibration_finds_the_depth_and_reports():
     # accuracy is measured by the slow tests below and experiments/calibration.py
     seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
     obs = jm.observation_from_class_map(seq.class_maps[0])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # few iterations: a high residual
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)  # few iterations: a high residual
         shape, (a, t), report = calibrate(obs, camera=seq.camera, model=jm.default_model(), config=QUICK)
     assert shape.shape == (8, 3) and a.shape == (20,) and t.shape == (3,)
     assert jm.within_limits(a[None]).all()
@@ -219,7 +219,9 @@ def test_quick_calibration_finds_the_depth_and_reports():
     assert abs(report["depth_mm"] - depth) < 0.10 * depth  # searched over 0.8-3 m
     assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
     assert report["joints_outside_frame"] == []
-    assert report["parts_at_frame_border"] == parts_at_frame_border(seq.class_maps[0])
+    border = parts_at_frame_border(seq.class_maps[0])
+    assert report["parts_at_frame_border"] == border
+    assert any("reaches the frame's edge" in str(w.message) for w in caught) == bool(border)
 
 
 def test_config_rejects_bad_settings():
