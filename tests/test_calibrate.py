@@ -1,5 +1,6 @@
 """jaxmocap.calibrate: first-frame calibration (thesis 3.3), its helpers and input checks."""
 
+import dataclasses
 import warnings
 
 import jax.numpy as jnp
@@ -225,8 +226,6 @@ def test_quick_calibration_finds_the_depth_and_reports():
 
 
 def test_config_rejects_bad_settings():
-    import dataclasses
-
     for bad in (dict(shape_classes="edges"), dict(depth_min_mm=3000.0), dict(shape_min=1.1), dict(shape_rounds=0),
                 dict(arm_proposals=-1), dict(restart_factors=()), dict(planar_arms_weight=-1.0),
                 dict(planar_arms_weight=float("nan")), dict(trunk_below_vl5_mm=0.0),
@@ -257,6 +256,26 @@ def test_upright_trunk_bounds_only_the_trunk_angles():
     np.testing.assert_array_equal(np.asarray(none[0]), lo0)
     np.testing.assert_array_equal(np.asarray(none[1]), hi0)
     assert CalibrationConfig(upright_trunk_deg=10).upright_trunk_deg == 10.0 and CalibrationConfig().upright_trunk_deg is None
+
+
+def test_configs_share_the_programs_of_the_fields_they_agree_on():
+    # one jitted program per distinct program: a second jit of the same program in one
+    # process is read back from the persistent compilation cache, which aborted the
+    # process (jaxlib 0.10.2, CPU).  Building the jitted functions compiles nothing.
+    from jaxmocap.calibrate import _calibration_steps
+    from jaxmocap.render import RenderConfig
+
+    model, cam, rc = jm.default_model(), jm.Camera.default(), RenderConfig()
+    base = QUICK
+    grad = dataclasses.replace(base, gradient={"max_steps": 4}, planar_arms_weight=1.0, depth_steps=31)
+    grad2 = dataclasses.replace(grad, depth_steps=41, start_pose="cactus", warn_residual=0.5)
+    a0, s0, r0 = _calibration_steps(model, cam, base, rc)
+    a1, s1, r1 = _calibration_steps(model, cam, grad, rc)
+    a2, s2, r2 = _calibration_steps(model, cam, grad2, rc)
+    assert r0 is None and r1 is not None
+    assert a0 is a1 is a2 and s0 is s1 is s2 and r1 is r2
+    other = _calibration_steps(model, cam, dataclasses.replace(grad, upright_trunk_deg=10.0), rc)
+    assert other[0] is not a0 and other[2] is not r1  # the trunk's bound is in both programs
 
 
 def test_config_takes_the_gradient_refinement_as_config_or_dict():
@@ -310,8 +329,6 @@ def test_start_pose_presets_and_their_errors():
                                      dict(trunk_below_vl5_mm=550.0), dict(upright_trunk_deg=3.0),
                                      dict(size_prior="bones")])
 def test_calibration_options_run_and_keep_the_contract(options):
-    import dataclasses
-
     seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
     obs = jm.observation_from_class_map(seq.class_maps[0])
     with warnings.catch_warnings(record=True) as caught:
