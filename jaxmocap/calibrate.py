@@ -374,8 +374,11 @@ _ARM_BONES = np.array([(JOINT_INDEX[f"{s}_{a}"], JOINT_INDEX[f"{s}_{b}"]) for s 
 #: CalibrationConfig fields that the pose-alignment and shape-search programs do not read
 _NOT_IN_SEARCH = ("gradient", "planar_arms_weight", "depth_min_mm", "depth_max_mm", "depth_steps", "adjust_shape",
                   "start_pose", "start_abduct_deg", "start_elbow_deg", "trunk_below_vl5_mm", "warn_residual")
-#: the fields that the gradient refinement's program reads
-_IN_REFINE = ("gradient", "planar_arms_weight", "upright_trunk_deg", "shape_min", "shape_max", "size_prior")
+#: CalibrationConfig fields that the gradient refinement's program does not read (both
+#: lists name what a program ignores, so that a new field keeps programs apart until it
+#: is listed)
+_NOT_IN_REFINE = tuple(n for n in _NOT_IN_SEARCH if n not in ("gradient", "planar_arms_weight")) + (
+    "pose_iters", "shape_iters", "restart_factors", "shape_rounds", "joint_pose", "shape_classes", "arm_proposals")
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(CalibrationConfig)}
 
 
@@ -396,7 +399,7 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
             _STEPS[key_search] = (model, (jax.jit(align), jax.jit(shape_search), None))
         steps = _STEPS[key_search][1]
         if config.gradient is not None:
-            refine_cfg = dataclasses.replace(config, **{n: v for n, v in _DEFAULTS.items() if n not in _IN_REFINE})
+            refine_cfg = dataclasses.replace(config, **{n: _DEFAULTS[n] for n in _NOT_IN_REFINE})
             key_refine = (id(model), camera.cache_key(), refine_cfg, rc, "refine")
             if key_refine not in _STEPS:
                 _STEPS[key_refine] = (model, jax.jit(_build_steps(model, camera, refine_cfg, rc)[2]))
