@@ -17,6 +17,9 @@ proportions alone).
     python experiments/calibration.py --observations model --gradient   # no model mismatch, ~9 min
     python experiments/calibration.py --prior-size      # subjects of the size prior's overall size
     python experiments/calibration.py --prior-size --first-pose cactus --gradient --trunk-below-vl5 550 --config '{"planar_arms_weight": 1.0}'
+    # the population search (README, Calibration: the table), ~5 minutes each
+    python experiments/calibration.py --observations model --prior-size --first-pose cactus --config '{"shape_search": "population", "planar_arms_weight": 1.0}'
+    python experiments/calibration.py --prior-size --first-pose cactus --config '{"shape_search": "population", "planar_arms_weight": 1.0}'
 
 ``--observations model`` calibrates the model's own label maps rendered at the subject's
 proportions and true pose (F is 0 there), which leaves the search and the size prior;

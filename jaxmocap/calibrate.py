@@ -8,6 +8,14 @@ Three steps on the first observation (subject facing the camera, nothing occlude
 2. Pose alignment: the 20 angles and the translation minimise F (downhill simplex).
 3. Shape adjustment: the segment scales minimise F (downhill simplex), then the pose
    is aligned again with the new shape.
+   With ``CalibrationConfig(shape_search="population")`` the shape step is instead a
+   cross-entropy search over the 10 shape scales and the pose together, thousands of
+   candidates per second through the batched renderer (``optim.population``; not in the
+   thesis): the scales are searched free at the first depth and the result is scaled
+   about the camera's centre to the size prior (exact for a pinhole camera), and the
+   translation is searched as the head centre's place, so that neither the depth nor
+   the hidden root has to move together with every scale.  It is the option measured
+   best for a subject in the cactus pose (README, Calibration).
 4. Optionally (``CalibrationConfig.gradient``) pose and shape are refined together by
    BFGS through the soft rasterizer (not in the thesis).  Where the model can take the
    subject's shape (the model's own label maps at the subject's proportions) the
@@ -79,6 +87,7 @@ from .body import (ANGLE_INDEX, ARMS, CLOTHES, HEAD, JOINT_INDEX, N_ANGLES, defa
 from .camera import Camera
 from .mesh import BodyModel
 from .observation import Observation
+from .optim.population import CrossEntropyConfig, cross_entropy_minimise
 from .optim.simplex import BoundedNelderMead, initial_simplex, minimise
 from .register import GradientConfig, RegistrationConfig, arm_proposals, minimise_in_box, pack, search_box, unpack
 
@@ -160,6 +169,13 @@ class CalibrationConfig:
     #: the skeleton and the depth).  Measured on the avatar's cactus frames (README,
     #: Calibration): "bones" was worse (lengths 5.8 against 5.1 % off), so "all" stays
     size_prior: str = "all"
+    #: how the shape step searches: "simplex" (the thesis: the 10 shape scales by downhill
+    #: simplex at the aligned pose, or with ``joint_pose`` the pose too) or "population"
+    #: (the 10 shape scales and the 23 pose parameters together by the cross-entropy
+    #: method, ``population`` generations of batched evaluations: F is piecewise
+    #: constant, and a 33-vertex simplex stalls on its plateaus)
+    shape_search: str = "simplex"
+    population: CrossEntropyConfig = CrossEntropyConfig()
     #: warn above this final F (the first frame is probably not fronto-parallel,
     #: or an arm crosses the body)
     warn_residual: float = 0.35
@@ -168,6 +184,14 @@ class CalibrationConfig:
         if self.size_prior not in SIZE_SEGMENTS:
             raise ValueError(f"CalibrationConfig.size_prior must be one of {sorted(SIZE_SEGMENTS)}, "
                              f"got {self.size_prior!r}")
+        if self.shape_search not in ("simplex", "population"):
+            raise ValueError(f"CalibrationConfig.shape_search must be 'simplex' or 'population', "
+                             f"got {self.shape_search!r}")
+        if isinstance(self.population, dict):  # from JSON
+            object.__setattr__(self, "population", CrossEntropyConfig(**self.population))
+        if not isinstance(self.population, CrossEntropyConfig):
+            raise ValueError(f"CalibrationConfig.population must be a CrossEntropyConfig or a dict of its fields, "
+                             f"got {self.population!r}")
         if self.shape_classes not in ("silhouette", "labels"):
             raise ValueError(f"CalibrationConfig.shape_classes must be 'silhouette' or 'labels', "
                              f"got {self.shape_classes!r}")
@@ -215,6 +239,12 @@ class CalibrationConfig:
 START_POSES: dict[str, dict[str, float]] = {
     "cactus": {"shoulder_flexion": -90.0, "shoulder_abduct": 90.0, "shoulder_twisting": 0.0, "elbow_flexion": -90.0},
 }
+#: the population search's starting standard deviation of the shape scales (the subjects'
+#: proportions differ from the default by up to +-15 %)
+POPULATION_SHAPE_STD = 0.08
+#: the population search's box of the scales before the size prior is applied: the
+#: proportions' +-15 % times the first depth's error (found with the default shape)
+POPULATION_SCALE_BOX = (0.6, 1.6)
 #: the trunk's angles (Table 2-1) that CalibrationConfig.upright_trunk_deg bounds
 TRUNK_ANGLES = ("vl5_torsion", "vl5_roll", "vl5_tilt")
 _TRUNK_INDEX = np.array([ANGLE_INDEX[n] for n in TRUNK_ANGLES])
@@ -277,6 +307,12 @@ def _normalise_shape(lw: jnp.ndarray, size_prior: str = "all") -> jnp.ndarray:
     length = lw[:, 0] / size_scale(lw, size_prior)
     width = lw[:, 1]
     return jnp.stack([length, width, width], axis=-1)
+
+
+def _free_shape(lw: jnp.ndarray) -> jnp.ndarray:
+    """(10,) searched (length, width) scales -> (8, 3) shape, not normalised."""
+    lw = jnp.asarray(lw).reshape(5, 2)[_SHAPE_GROUP]
+    return jnp.stack([lw[:, 0], lw[:, 1], lw[:, 1]], axis=-1)
 
 
 def joints_outside_frame(angles, translation, shape, camera: Camera) -> list[str]:
@@ -378,7 +414,21 @@ _NOT_IN_SEARCH = ("gradient", "planar_arms_weight", "depth_min_mm", "depth_max_m
 #: lists name what a program ignores, so that a new field keeps programs apart until it
 #: is listed)
 _NOT_IN_REFINE = tuple(n for n in _NOT_IN_SEARCH if n not in ("gradient", "planar_arms_weight")) + (
-    "pose_iters", "shape_iters", "restart_factors", "shape_rounds", "joint_pose", "shape_classes", "arm_proposals")
+    "pose_iters", "shape_iters", "restart_factors", "shape_rounds", "joint_pose", "shape_classes", "arm_proposals",
+    "shape_search", "population")
+def _search_ignores(config: CalibrationConfig) -> tuple[str, ...]:
+    """The fields the shape step's program does not read: the simplex's
+    (_NOT_IN_SEARCH and the population's settings) or the population search's (which
+    reads the planar prior but none of the simplex's settings)."""
+    if config.shape_search == "simplex":
+        return _NOT_IN_SEARCH + ("population", "shape_rounds")
+    return tuple(n for n in _NOT_IN_SEARCH if n != "planar_arms_weight") + (
+        "shape_iters", "joint_pose", "restart_factors", "shape_rounds", "pose_iters", "arm_proposals")
+
+
+#: CalibrationConfig fields that the pose alignment's program does not read
+_NOT_IN_ALIGN = _NOT_IN_SEARCH + ("shape_iters", "shape_rounds", "joint_pose", "shape_classes", "shape_search",
+                                  "population", "shape_min", "shape_max", "size_prior")
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(CalibrationConfig)}
 
 
@@ -386,18 +436,21 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
     """The compiled (pose alignment, shape search, gradient refinement or None), cached
     per (model, camera, config, render config): the observation is an argument, so a
     second calibration with the same camera (the next sequence, the next subject) does
-    not recompile.  The first two are cached per the fields they read: two configs that
-    differ only elsewhere (the gradient refinement, say) share them, so that one process
+    not recompile.  Each is cached per the fields it reads: two configs that differ
+    only elsewhere (the gradient refinement, say) share them, so that one process
     never compiles the same program twice as two jitted functions (the second one is
     read back from the persistent compilation cache, and with jaxlib 0.10.2 on the CPU
     reading back a program that this process has already loaded aborted it)."""
-    search = dataclasses.replace(config, **{n: _DEFAULTS[n] for n in _NOT_IN_SEARCH})
-    key_search, key = (id(model), camera.cache_key(), search, rc), (id(model), camera.cache_key(), config, rc)
+    key = (id(model), camera.cache_key(), config, rc)
     if key not in _STEPS:
-        if key_search not in _STEPS:
-            align, shape_search, _ = _build_steps(model, camera, search, rc)
-            _STEPS[key_search] = (model, (jax.jit(align), jax.jit(shape_search), None))
-        steps = _STEPS[key_search][1]
+        steps = ()
+        for which, ignored in ((0, _NOT_IN_ALIGN), (1, _search_ignores(config))):
+            reduced = dataclasses.replace(config, **{n: _DEFAULTS[n] for n in ignored})
+            key_step = (id(model), camera.cache_key(), reduced, rc, which)
+            if key_step not in _STEPS:
+                _STEPS[key_step] = (model, jax.jit(_build_steps(model, camera, reduced, rc)[which]))
+            steps += (_STEPS[key_step][1],)
+        steps += (None,)
         if config.gradient is not None:
             refine_cfg = dataclasses.replace(config, **{n: _DEFAULTS[n] for n in _NOT_IN_REFINE})
             key_refine = (id(model), camera.cache_key(), refine_cfg, rc, "refine")
@@ -406,6 +459,14 @@ def _calibration_steps(model: BodyModel, camera: Camera, config: CalibrationConf
             steps = steps[:2] + (_STEPS[key_refine][1],)
         _STEPS[key] = (model, steps)
     return _STEPS[key][1]
+
+
+def _arms_out_of_plane(angles, translation, shape, proportions):
+    """The fronto-parallel prior on the arms: the mean squared depth (camera z) component
+    of the unit upper-arm and forearm directions (0 with every bone in the image plane)."""
+    j = joints_cam_mm(angles, translation, shape, proportions)
+    bones = j[_ARM_BONES[:, 1]] - j[_ARM_BONES[:, 0]]
+    return jnp.mean((bones[:, 2] / jnp.linalg.norm(bones, axis=-1)) ** 2)
 
 
 def _build_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc):
@@ -495,6 +556,51 @@ def _build_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc
         x, _ = restarted(cost, x0, step, lower, upper, config.shape_iters, shape_obs)
         return decode(x)
 
+    def population_search(a1, t1, shape_obs):
+        """The 10 shape scales and the pose together by the cross-entropy method, from
+        the default shape and the aligned pose.  Returns (lw, a, t).
+
+        The scales are searched without the size prior (lengths and widths free, in
+        ``POPULATION_SCALE_BOX``) at the translation's depth, and the result is then
+        brought to the prior's size by scaling the whole scene about the camera's
+        centre: shape / s and translation / s project exactly as shape and translation
+        do (a pinhole camera), so F is unchanged.  Searched with the size held, a depth
+        found with the default shape (step 1, 11 % off for a subject of other
+        proportions) could only be left by moving the depth and every scale together,
+        which the search did not do (F 0.065 where the truth has 0)."""
+        # the translation is searched as the head centre's place (the root follows from
+        # the pose and shape): the head is seen, the root (vl5) is not, and with the
+        # root as the parameter a longer chest had to move with it to keep the head
+        # in place, a correlated valley that a diagonal Gaussian does not follow (a
+        # subject's chest 11 % too long, F 0.10 where the truth has 0)
+        def root_from_head(head, a, shape_):
+            return head - _head_centre_cam(model, a, jnp.zeros(3), shape_)
+
+        head0 = _head_centre_cam(model, a1, t1, jnp.ones((8, 3), jnp.float32))
+        lower, upper = shape_pose_box(head0)
+        lower = lower.at[:N_SHAPE_PARAMS].set(POPULATION_SCALE_BOX[0])
+        upper = upper.at[:N_SHAPE_PARAMS].set(POPULATION_SCALE_BOX[1])
+        x0 = jnp.clip(jnp.concatenate([jnp.ones(N_SHAPE_PARAMS, jnp.float32), pack(a1, head0)]), lower, upper)
+        std0 = jnp.concatenate([jnp.full(N_SHAPE_PARAMS, POPULATION_SHAPE_STD, jnp.float32),
+                                jnp.asarray(reg.base_step, jnp.float32)])
+
+        def decode(x):
+            lw, a, head = decode_shape_pose(x)
+            shape_ = _free_shape(lw)
+            return lw, shape_, a, root_from_head(head, a, shape_)
+
+        def cost(points, o):
+            _, shapes, a, t = jax.vmap(decode)(points)
+            F = evaluate_prepared(a, t, o, model=shape_model, camera=camera, shape=shapes, config=rc)[0]
+            if not config.planar_arms_weight:
+                return F
+            return F + config.planar_arms_weight * jax.vmap(lambda *x: _arms_out_of_plane(*x, model.proportions))(a, t, shapes)
+
+        sol = cross_entropy_minimise(cost, x0, std0, lower, upper, shape_obs, config=config.population)
+        lw, shape_, a, t = decode(sol.x)
+        s = size_scale(shape_, config.size_prior)
+        return lw / s, a, t / s
+
     def refine(lw0, a0, t0, obs):
         """Pose and the 10 shape scales together, BFGS on the soft F + w D_C; returns
         (lw, a, t, hard F, accepted): the refined state, or the start where the start's
@@ -502,6 +608,9 @@ def _build_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc
         g = config.gradient
         soft_rc = RenderConfig(sigma=g.sigma_px)
         lower, upper = shape_pose_box(t0)
+        # the start inside the box (the population search's widths may leave it)
+        lower = lower.at[:N_SHAPE_PARAMS].set(jnp.minimum(lower[:N_SHAPE_PARAMS], lw0))
+        upper = upper.at[:N_SHAPE_PARAMS].set(jnp.maximum(upper[:N_SHAPE_PARAMS], lw0))
         # the five length scales are normalised to geometric mean 1, so their common
         # factor changes nothing: a flat direction of the loss, along which BFGS (through
         # the box's sigmoid, where it is not even straight) drifted the scales towards
@@ -516,10 +625,7 @@ def _build_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc
             F, D = soft_costs_prepared(a, t, shape_, o, model=model, camera=camera, config=soft_rc)
             if not config.planar_arms_weight:
                 return F + g.edge_weight * D
-            j = joints_cam_mm(a, t, shape_, model.proportions)
-            bones = j[_ARM_BONES[:, 1]] - j[_ARM_BONES[:, 0]]
-            z2 = (bones[:, 2] / jnp.linalg.norm(bones, axis=-1)) ** 2
-            return F + g.edge_weight * D + config.planar_arms_weight * jnp.mean(z2)
+            return F + g.edge_weight * D + config.planar_arms_weight * _arms_out_of_plane(a, t, shape_, model.proportions)
 
         def hard(q):
             lw, a, t = decode(q)
@@ -534,7 +640,8 @@ def _build_steps(model: BodyModel, camera: Camera, config: CalibrationConfig, rc
         q = jnp.where(better, q1, q0)
         return decode(q) + (jnp.where(better, F1, F0), better)
 
-    return align, shape_search, (refine if config.gradient is not None else None)
+    search = population_search if config.shape_search == "population" else shape_search
+    return align, search, (refine if config.gradient is not None else None)
 
 
 def calibrate(

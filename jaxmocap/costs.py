@@ -115,8 +115,10 @@ def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, mod
     """(F (N,), D_C (N,)) of a batch of poses, pure JAX (usable inside ``jit``/``vmap``).
 
     ``angles`` (N, 20) rad, ``translation`` (N, 3) or (3,) mm (HumanoidRoot, camera frame),
-    ``shape`` None or (8, 3) shared by the batch.  Poses are rendered ``config.chunk_size``
-    at a time under ``vmap`` inside a ``lax.map``; N need not be a multiple of it.
+    ``shape`` None or (8, 3) shared by the batch, or (N, 8, 3) one per pose (a
+    population of shapes, as the calibration's population search draws).  Poses are
+    rendered ``config.chunk_size`` at a time under ``vmap`` inside a ``lax.map``; N need
+    not be a multiple of it.
     """
     angles = jnp.asarray(angles, jnp.float32)
     if angles.ndim != 2 or angles.shape[-1] != N_ANGLES:
@@ -129,15 +131,25 @@ def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, mod
     _check_camera(prepared, camera)
     shape = None if shape is None else jnp.asarray(shape, jnp.float32)
     N = angles.shape[0]
+    per_pose = shape is not None and shape.ndim == 3
+    if shape is not None and shape.shape not in ((8, 3), (N, 8, 3)):
+        raise ValueError(f"shape must be None, (8, 3) or (N, 8, 3) with N = {N}, got {shape.shape}")
     c = int(min(config.chunk_size, max(N, 1)))
     n_chunks = -(-N // c)
     pad = n_chunks * c - N
     if pad:
         angles = jnp.concatenate([angles, jnp.broadcast_to(angles[-1:], (pad, N_ANGLES))])
         translation = jnp.concatenate([translation, jnp.broadcast_to(translation[-1:], (pad, 3))])
+        if per_pose:
+            shape = jnp.concatenate([shape, jnp.broadcast_to(shape[-1:], (pad, 8, 3))])
     one = functools.partial(_one, model=model, camera=camera, config=config)
-    f = jax.vmap(lambda a, t: one(a, t, shape, prepared))
-    F, D = jax.lax.map(lambda x: f(*x), (angles.reshape(n_chunks, c, N_ANGLES), translation.reshape(n_chunks, c, 3)))
+    if per_pose:
+        f = jax.vmap(lambda a, t, s: one(a, t, s, prepared))
+        xs = (angles.reshape(n_chunks, c, N_ANGLES), translation.reshape(n_chunks, c, 3), shape.reshape(n_chunks, c, 8, 3))
+    else:
+        f = jax.vmap(lambda a, t: one(a, t, shape, prepared))
+        xs = (angles.reshape(n_chunks, c, N_ANGLES), translation.reshape(n_chunks, c, 3))
+    F, D = jax.lax.map(lambda x: f(*x), xs)
     return F.reshape(-1)[:N], D.reshape(-1)[:N]
 
 

@@ -278,6 +278,49 @@ def test_configs_share_the_programs_of_the_fields_they_agree_on():
     assert other[0] is not a0 and other[2] is not r1  # the trunk's bound is in both programs
 
 
+def test_population_search_settings_and_their_programs():
+    from jaxmocap.calibrate import _calibration_steps
+    from jaxmocap.optim.population import CrossEntropyConfig
+    from jaxmocap.render import RenderConfig
+
+    c = CalibrationConfig(shape_search="population", population={"population": 64, "elite": 8})  # as from JSON
+    assert c.population == CrossEntropyConfig(population=64, elite=8) and CalibrationConfig().shape_search == "simplex"
+    for bad in (dict(shape_search="cma"), dict(population=5)):
+        with pytest.raises(ValueError, match="CalibrationConfig"):
+            CalibrationConfig(**bad)
+    # the population search replaces the shape step only: the pose alignment and the
+    # gradient refinement are the simplex configuration's programs
+    model, cam, rc = jm.default_model(), jm.Camera.default(), RenderConfig()
+    simplex = dataclasses.replace(QUICK, gradient={"max_steps": 4})
+    a0, s0, r0 = _calibration_steps(model, cam, simplex, rc)
+    a1, s1, r1 = _calibration_steps(model, cam, dataclasses.replace(simplex, shape_search="population"), rc)
+    assert s1 is not s0 and r1 is r0 and a1 is a0
+    # it reads the planar prior (the simplex's shape step does not) and none of the simplex's settings
+    pop = dataclasses.replace(simplex, shape_search="population")
+    assert _calibration_steps(model, cam, dataclasses.replace(pop, shape_iters=7, joint_pose=True), rc)[1] is s1
+    assert _calibration_steps(model, cam, dataclasses.replace(pop, planar_arms_weight=1.0), rc)[1] is not s1
+    assert _calibration_steps(model, cam, dataclasses.replace(simplex, planar_arms_weight=1.0), rc)[1] is s0
+
+
+def test_a_scene_scaled_about_the_camera_projects_the_same():
+    # the population search's size prior: shape / s at translation / s renders exactly as
+    # shape at translation (every point of the body scales with the shape's entries)
+    from jaxmocap.calibrate import START_POSES, arm_pose_angles, trunk_model
+    from jaxmocap.render import render_labels
+
+    cam, rng = jm.Camera.default(), np.random.default_rng(3)
+    a = jnp.asarray(arm_pose_angles(START_POSES["cactus"]), jnp.float32)
+    t = np.array([20.0, 250.0, 1500.0])
+    for model in (jm.default_model(), trunk_model(jm.default_model(), 550.0)):
+        shape = rng.uniform(0.8, 1.2, (8, 3))
+        ref = np.asarray(render_labels(a, jnp.asarray(t, jnp.float32), model=model, camera=cam,
+                                       shape=jnp.asarray(shape, jnp.float32)))
+        for s in (0.87, 1.13):
+            out = np.asarray(render_labels(a, jnp.asarray(t / s, jnp.float32), model=model, camera=cam,
+                                           shape=jnp.asarray(shape / s, jnp.float32)))
+            assert (ref > 0).sum() > 2000 and (out != ref).sum() == 0
+
+
 def test_config_takes_the_gradient_refinement_as_config_or_dict():
     from jaxmocap.register import GradientConfig
 
@@ -429,8 +472,10 @@ def test_calibration_accuracy_does_not_regress(calibrated):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 5 is open: segment lengths 6-9% off on average, elbows and wrists "
-                                       "30-130 mm off relative to the shoulders (README, Calibration)")
+@pytest.mark.xfail(strict=True, reason="the simplex steps from hanging arms on the avatar's frames (another "
+                                       "renderer; the subjects at their drawn sizes): segment lengths 6-9% off on "
+                                       "average, elbows and wrists 30-130 mm off relative to the shoulders (README, "
+                                       "Calibration)")
 def test_calibration_meets_the_issue_tolerances(calibrated):
     for r in calibrated:
         assert max(abs(v) for v in r["length_err_pct"].values()) <= 5.0, r["length_err_pct"]
@@ -553,10 +598,43 @@ def test_prior_size_subjects_on_the_avatar_calibrate_as_measured(calibrated_prio
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 5 is open: on the avatar's frames single segments stay 7-16 % "
-                                       "off (the forearms, the shoulders) and the depth 6-19 % for some subjects "
-                                       "even where their overall size is the prior's")
+@pytest.mark.xfail(strict=True, reason="on the avatar's frames (another renderer, whose surfaces the model "
+                                       "does not take: F is least away from the subject's shape) single segments "
+                                       "stay 7-16 % off (the forearms, the shoulders) and the depth 6-19 % for some "
+                                       "subjects even where their overall size is the prior's")
 def test_prior_size_subjects_on_the_avatar_meet_the_issue_tolerances(calibrated_prior_size):
     for r in calibrated_prior_size:
         assert max(abs(v) for v in r["length_err_pct"].values()) <= 5.0, r["length_err_pct"]
         assert r["arm_err_rel_shoulders_mm"] <= 30.0 and abs(r["depth_err_pct"]) <= 5.0, r
+
+
+# ---------------------------------------------------------------------------
+# The population search (CalibrationConfig(shape_search="population")): synthetic
+# subjects of known shape, the model's own label maps at the subject's proportions (F is
+# 0 at the truth), of the prior's overall size, in the cactus pose (slow: ~3 minutes)
+# ---------------------------------------------------------------------------
+
+POPULATION = CalibrationConfig(shape_search="population", planar_arms_weight=1.0)
+
+
+def _within_the_issue_tolerances(r):
+    return (max(abs(v) for v in r["length_err_pct"].values()) <= 5.0 and r["arm_err_rel_shoulders_mm"] <= 30.0
+            and abs(r["depth_err_pct"]) <= 5.0)
+
+
+@pytest.mark.slow
+def test_population_search_calibrates_known_shapes_within_the_issue_tolerances():
+    rows = _run_cases("model", POPULATION, first_pose="cactus", prior_size=True)
+    for r in rows:
+        assert r["F_true_pose_subject_shape"] < 1e-6 and abs(r["size_prior_depth_err_pct"]) < 1e-6, r
+    # every case within the issue's targets: segment lengths within 5 %, elbows and wrists
+    # within 30 mm relative to the shoulders, depth within 5 % of the distance.  Measured
+    # over these 9 (2026-12-17): the worst segment 3.4 %, the lengths 0.9 % mean, elbows
+    # and wrists 4-13 mm, depth within 3.2 %; over the README's 6 x 5, all 30 within
+    bad = [(r["subject_seed"], r["distance_mm"], r["length_err_pct"], r["arm_err_rel_shoulders_mm"],
+            r["depth_err_pct"]) for r in rows if not _within_the_issue_tolerances(r)]
+    assert not bad, bad
+    lengths = np.abs([list(r["length_err_pct"].values()) for r in rows])
+    assert lengths.mean() <= 2.0, lengths.round(1)
+    # it fits the frame far better than the simplex steps did (their F ended at 0.11-0.36)
+    assert max(r["residual"] for r in rows) <= 0.05, [round(r["residual"], 3) for r in rows]

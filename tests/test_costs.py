@@ -97,6 +97,25 @@ def test_evaluator_runs_inside_jit_and_vmap(setup):
     np.testing.assert_allclose(Fv.reshape(-1), np.asarray(Ff), atol=1e-6)
 
 
+def test_one_shape_per_pose_equals_each_shape_alone(setup):
+    """(N, 8, 3) shapes, one per pose (the calibration's population of shapes), give each
+    pose the costs it has with its shape shared by the batch; chunking and padding too."""
+    model, cam, a_true, _, prepared, _, rng = setup
+    A = perturbed(a_true, rng, 5, 5)
+    T = T0 + rng.normal(0, 10, (5, 3))
+    S = rng.uniform(0.85, 1.15, (5, 8, 3))
+    F, D = (np.asarray(x) for x in costs.evaluate_poses(A, T, prepared, model=model, camera=cam, shape=S,
+                                                        config=render.RenderConfig(chunk_size=2)))
+    for i in range(5):
+        Fi, Di = costs.evaluate_poses(A[i:i + 1], T[i], prepared, model=model, camera=cam, shape=S[i],
+                                      config=render.RenderConfig(chunk_size=2))
+        assert F[i] == pytest.approx(float(Fi[0]), abs=1e-6) and D[i] == pytest.approx(float(Di[0]), abs=1e-5)
+    assert len(set(np.round(F, 6))) > 1  # the shapes matter
+    with pytest.raises(ValueError, match="shape must be"):
+        costs.evaluate_prepared(jnp.zeros((5, 20)), jnp.asarray(T0), prepared, model=model, camera=cam,
+                                shape=jnp.ones((4, 8, 3)))
+
+
 def test_non_overlap_ratio_formula():
     # A: 10 head, 20 arms, 0 clothes observed; B: 10 head (5 shared), 0 arms, 4 clothes
     F = costs.non_overlap_ratio(jnp.array([10, 0, 4.0]), jnp.array([5, 0, 0.0]), jnp.array([10, 20, 0.0]))
