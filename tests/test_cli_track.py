@@ -303,6 +303,16 @@ def test_config_file_and_track_json_as_config(run, tmp_path):
         _options.config_from_dict({"calibration": {"start_pose": {"elbow_flexion": 60}}})
     with pytest.raises(SystemExit):
         parse(["x.npz", "--first-pose", "tpose"])
+    # the population shape step and its settings, from a file and back
+    pop = _options.config_from_dict({"calibration": {"shape_search": "population",
+                                                     "population": {"population": 128, "restart_std_factors": [1, 0.5]}}})
+    assert pop.calibration.shape_search == "population" and pop.calibration.population.population == 128
+    assert pop.calibration.population.restart_std_factors == (1.0, 0.5)
+    assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(pop)))) == pop
+    for bad in ({"shape_search": "cma"}, {"population": {"elite": 0}}, {"population": {"no_such_setting": 1}},
+                {"population": 5}):
+        with pytest.raises(ValueError, match="calibration"):
+            _options.config_from_dict({"calibration": bad})
     # the calibration's longer trunk and upright bound, from a file and back
     for name, value in (("trunk_below_vl5_mm", 550), ("upright_trunk_deg", 10)):
         cfg = _options.config_from_dict({"calibration": {name: value}})

@@ -199,7 +199,16 @@ def _calibration(value, where: str) -> CalibrationConfig:
     if not isinstance(value, dict):
         raise ValueError(f"{where}: calibration must be an object of CalibrationConfig fields, got {value!r}")
     return _build(CalibrationConfig, value, f"{where} calibration",
-                  nested={"gradient": lambda v: _gradient(v, f"{where} calibration")})
+                  nested={"gradient": lambda v: _gradient(v, f"{where} calibration"),
+                          "population": lambda v: _population(v, f"{where} calibration")})
+
+
+def _population(value, where: str):
+    from ..optim.population import CrossEntropyConfig
+
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}: population must be an object of CrossEntropyConfig fields, got {value!r}")
+    return _build(CrossEntropyConfig, value, f"{where} population")
 
 
 def _render(value, where: str):
