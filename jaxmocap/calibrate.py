@@ -416,6 +416,8 @@ _NOT_IN_SEARCH = ("gradient", "planar_arms_weight", "depth_min_mm", "depth_max_m
 _NOT_IN_REFINE = tuple(n for n in _NOT_IN_SEARCH if n not in ("gradient", "planar_arms_weight")) + (
     "pose_iters", "shape_iters", "restart_factors", "shape_rounds", "joint_pose", "shape_classes", "arm_proposals",
     "shape_search", "population")
+
+
 def _search_ignores(config: CalibrationConfig) -> tuple[str, ...]:
     """The fields the shape step's program does not read: the simplex's
     (_NOT_IN_SEARCH and the population's settings) or the population search's (which
