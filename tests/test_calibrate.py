@@ -370,7 +370,13 @@ def test_start_pose_presets_and_their_errors():
                                      dict(gradient={"max_steps": 4}),
                                      dict(gradient={"max_steps": 4}, planar_arms_weight=1.0, start_pose="cactus"),
                                      dict(trunk_below_vl5_mm=550.0), dict(upright_trunk_deg=3.0),
-                                     dict(size_prior="bones")])
+                                     dict(size_prior="bones"),
+                                     dict(shape_search="population", population={"population": 32, "elite": 4,
+                                                                                 "generations": 5}),
+                                     dict(shape_search="population", population={"population": 32, "elite": 4,
+                                                                                 "generations": 5},
+                                          planar_arms_weight=1.0, start_pose="cactus", size_prior="bones",
+                                          upright_trunk_deg=3.0, gradient={"max_steps": 4})])
 def test_calibration_options_run_and_keep_the_contract(options):
     seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
     obs = jm.observation_from_class_map(seq.class_maps[0])
