@@ -301,18 +301,17 @@ def size_scale(shape, size_prior: str = "all"):
     return xp.exp(xp.mean(xp.log(shape[seg, 0])))
 
 
-def _normalise_shape(lw: jnp.ndarray, size_prior: str = "all") -> jnp.ndarray:
-    """(10,) searched (length, width) scales -> (8, 3) shape of size_scale 1."""
-    lw = jnp.asarray(lw).reshape(5, 2)[_SHAPE_GROUP]
-    length = lw[:, 0] / size_scale(lw, size_prior)
-    width = lw[:, 1]
-    return jnp.stack([length, width, width], axis=-1)
-
-
 def _free_shape(lw: jnp.ndarray) -> jnp.ndarray:
     """(10,) searched (length, width) scales -> (8, 3) shape, not normalised."""
     lw = jnp.asarray(lw).reshape(5, 2)[_SHAPE_GROUP]
     return jnp.stack([lw[:, 0], lw[:, 1], lw[:, 1]], axis=-1)
+
+
+def _normalise_shape(lw: jnp.ndarray, size_prior: str = "all") -> jnp.ndarray:
+    """(10,) searched (length, width) scales -> (8, 3) shape of size_scale 1 (the
+    lengths divided by the overall size, the widths kept)."""
+    shape = _free_shape(lw)
+    return shape.at[:, 0].divide(size_scale(shape, size_prior))
 
 
 def joints_outside_frame(angles, translation, shape, camera: Camera) -> list[str]:

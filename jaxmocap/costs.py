@@ -143,12 +143,12 @@ def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, mod
         if per_pose:
             shape = jnp.concatenate([shape, jnp.broadcast_to(shape[-1:], (pad, 8, 3))])
     one = functools.partial(_one, model=model, camera=camera, config=config)
+    xs = (angles.reshape(n_chunks, c, N_ANGLES), translation.reshape(n_chunks, c, 3))
     if per_pose:
+        xs += (shape.reshape(n_chunks, c, 8, 3),)
         f = jax.vmap(lambda a, t, s: one(a, t, s, prepared))
-        xs = (angles.reshape(n_chunks, c, N_ANGLES), translation.reshape(n_chunks, c, 3), shape.reshape(n_chunks, c, 8, 3))
     else:
         f = jax.vmap(lambda a, t: one(a, t, shape, prepared))
-        xs = (angles.reshape(n_chunks, c, N_ANGLES), translation.reshape(n_chunks, c, 3))
     F, D = jax.lax.map(lambda x: f(*x), xs)
     return F.reshape(-1)[:N], D.reshape(-1)[:N]
 

@@ -68,7 +68,6 @@ def cross_entropy_minimise(fn: Callable, x0, std0, lower, upper, args=None, *,
     x0 = jnp.clip(jnp.asarray(x0, jnp.float32), lower, upper)
     std0 = jnp.broadcast_to(jnp.asarray(std0, jnp.float32), x0.shape)
     floor = cfg.min_std_fraction * std0
-    f0 = fn(x0[None], args)[0]
 
     def generation(carry, key):
         mean, std, best_x, best_f = carry
@@ -88,9 +87,16 @@ def cross_entropy_minimise(fn: Callable, x0, std0, lower, upper, args=None, *,
         best_f = jnp.where(better, vals[k], best_f)
         return (mean, std, best_x, best_f), best_f
 
+    def restart(carry, xs):
+        best_x, best_f = carry
+        factor, ks = xs
+        (mean, std, best_x, best_f), h = jax.lax.scan(generation, (best_x, factor * std0, best_x, best_f), ks)
+        return (best_x, best_f), (h, mean, std)
+
+    # the start's value comes from the first generation, where the start is candidate 0
+    # (no evaluation of its own: a batch of one would be a second renderer program); the
+    # restarts are one scan, so the objective is traced once
+    factors = jnp.asarray(cfg.restart_std_factors, jnp.float32)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), (len(cfg.restart_std_factors), cfg.generations))
-    bx, bf, hist = x0, f0, []
-    for factor, ks in zip(cfg.restart_std_factors, keys):
-        (mean, std, bx, bf), h = jax.lax.scan(generation, (bx, factor * std0, bx, bf), ks)
-        hist.append(h)
-    return PopulationSolution(x=bx, value=bf, mean=mean, std=std, history=jnp.concatenate(hist))
+    (bx, bf), (hist, means, stds) = jax.lax.scan(restart, (x0, jnp.float32(jnp.inf)), (factors, keys))
+    return PopulationSolution(x=bx, value=bf, mean=means[-1], std=stds[-1], history=hist.reshape(-1))
