@@ -11,15 +11,20 @@ proportions alone).
     python experiments/calibration.py                   # 6 subjects x 5 distances, ~4 min
     python experiments/calibration.py --observations frontend
     python experiments/calibration.py --first-pose cactus             # the calibration pose, ~4 min
-    python experiments/calibration.py --first-pose bent --arm-proposals 256
-    python experiments/calibration.py --config '{"adjust_shape": false}'   # the default shape
-    python experiments/calibration.py --config '{"shape_classes": "silhouette"}' --neck
-    python experiments/calibration.py --observations model --gradient   # no model mismatch, ~9 min
+    python experiments/calibration.py --first-pose bent
+    python experiments/calibration.py --config '{"shape": null}'      # no shape search: the default shape
+    python experiments/calibration.py --observations model             # no model mismatch
     python experiments/calibration.py --prior-size      # subjects of the size prior's overall size
-    python experiments/calibration.py --prior-size --first-pose cactus --gradient --trunk-below-vl5 550 --config '{"planar_arms_weight": 1.0}'
+    python experiments/calibration.py --prior-size --first-pose cactus --trunk-below-vl5 550 --config '{"align": {"upright_trunk_deg": 10}}'
     # the population search (README, Calibration: the issue's table), ~5 minutes each
-    python experiments/calibration.py --observations model --prior-size --first-pose cactus --config '{"shape_search": "population", "planar_arms_weight": 1.0}'
-    python experiments/calibration.py --prior-size --first-pose cactus --config '{"shape_search": "population", "planar_arms_weight": 1.0}'
+    python experiments/calibration.py --observations model --prior-size --first-pose cactus --config '{"shape": {"kind": "population", "planar_arms_weight": 1.0}}'
+    python experiments/calibration.py --prior-size --first-pose cactus --trunk-below-vl5 550 --config '{"shape": {"kind": "population", "planar_arms_weight": 1.0}}'
+
+``--config`` takes CalibrationConfig's fields as JSON, its steps' configs as objects:
+``{"start_pose": ..., "depth": {DepthSearchConfig}, "align": {PoseAlignConfig}, "shape":
+{"kind": "simplex", SimplexShapeSearch} | {"kind": "population", "population":
+{CrossEntropyConfig}, "planar_arms_weight": ...} | null, "trunk_below_vl5_mm": ...,
+"warn_residual": ...}`` (:func:`calibration_config`, through ``jaxmocap.serialize``).
 
 ``--observations model`` calibrates the model's own label maps rendered at the subject's
 proportions and true pose (F is 0 there), which leaves the search and the size prior;
@@ -35,9 +40,13 @@ Each row also reports F at the true pose with the default shape and with the sub
 own proportions, which elbows and wrists fell outside the frame and which parts reached
 its edge.  A posed first frame (``--first-pose cactus`` or ``bent``) is moved so that
 the elbows are centred and the fingertips lie inside the top edge (FIRST_FRAME_MARGIN;
-before 2026-12-17 the sequence's own framing cut raised fingertips off at 1 m).
-``--hand paddle`` calibrates a model whose hands are paddles (``MeshConfig.hand``).  The first
-calibration compiles (about 100 s on 2 cores), the others take about 3 s.
+before 2026-12-17 the sequence's own framing cut raised fingertips off at 1 m).  The
+first calibration compiles (about 100 s on 2 cores), the others take about 3 s.
+
+Options measured here and retired from the calibration (a gradient refinement, a size
+prior over the bones, head/body silhouettes in the shape step, pose and shape together
+by the simplex, arm proposals, a neck, tapered limbs, paddle hands): their commands and
+figures are in the README's history (Calibration) and this file's git history.
 
 Writes ``results/calibration/calibration.json`` and prints the table.
 """
@@ -57,7 +66,7 @@ import numpy as np
 import jaxmocap as jm
 from jaxmocap.body import ANGLE_INDEX, ANGLE_MAX_RAD, ANGLE_MIN_RAD
 from jaxmocap.calibrate import MIRRORED_ARM_ANGLES, START_POSES, CalibrationConfig, calibrate, size_scale, trunk_model
-from jaxmocap.register import GradientConfig
+from jaxmocap.serialize import from_json
 
 SEGMENTS = {
     "l_upper_arm": ("l_shoulder", "l_elbow"),
@@ -88,12 +97,12 @@ def relative_arm_error(j_est, j_true, scale=1.0):
     return float(np.mean(errs))
 
 
-def size_prior_depth_error_pct(subject, size_prior: str = "all") -> float:
+def size_prior_depth_error_pct(subject) -> float:
     """The depth error (% of the distance) that the size prior alone implies: the
     calibration keeps the overall size (``calibrate.size_scale``: the geometric-mean
-    length scale of the segments of ``CalibrationConfig.size_prior``) at 1, so a
-    subject whose own is s is placed at distance / s."""
-    s = float(size_scale(subject_shape(subject), size_prior))
+    length scale of the eight segments) at 1, so a subject whose own is s is placed at
+    distance / s."""
+    s = float(size_scale(subject_shape(subject)))
     return 100.0 * (1.0 / s - 1.0)
 
 
@@ -178,16 +187,12 @@ def posed_first_frame(seq, subject, rng, pose_deg):
 FIRST_FRAME_MARGIN = 0.04
 
 
-#: the calibration's gradient refinement as measured (README): 60 BFGS steps, tight tolerances
-GRADIENT_SETTINGS = GradientConfig(max_steps=60, rtol=1e-5, atol=1e-6)
-
-
-def size_matched(subject, size_prior: str = "all"):
+def size_matched(subject):
     """The same subject scaled as a whole so that its overall size is the size prior's
-    (``calibrate.size_scale`` of its shape is 1, for the calibration's
-    ``size_prior``): its proportions, and so their +-15 % per segment, are kept; only
-    the depth/size ambiguity, which no single view resolves, is taken away."""
-    s = float(size_scale(subject_shape(subject), size_prior))
+    (``calibrate.size_scale`` of its shape is 1): its proportions, and so their +-15 %
+    per segment, are kept; only the depth/size ambiguity, which no single view
+    resolves, is taken away."""
+    s = float(size_scale(subject_shape(subject)))
     base = subject.base
     scaled = dataclasses.replace(base, **{f.name: getattr(base, f.name) / s for f in dataclasses.fields(base)})
     return dataclasses.replace(subject, base=scaled)
@@ -201,7 +206,7 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
     config = config or CalibrationConfig()
     subject = AvatarSubject.random(subject_seed) if subject_seed >= 0 else AvatarSubject()
     if prior_size:
-        subject = size_matched(subject, config.size_prior)
+        subject = size_matched(subject)
     seq = make_sequence("raising_arms", seed=subject_seed + 100, n_frames=1, width=size[0], height=size[1],
                         subject=subject, distance_mm=distance)
     frame, class_map, angles_true, j_true = seq.frames[0], seq.class_maps[0], seq.angles[0], seq.joints[0]
@@ -251,11 +256,18 @@ def run_one(subject_seed, distance, observations, size, first_pose="gesture", mo
         depth_err_pct=100.0 * float(tr[2] - depth_true) / depth_true,
         arm_err_rel_shoulders_mm=relative_arm_error(j_est, j_true),
         arm_err_scale_free_mm=relative_arm_error(j_est, j_true, scale),
-        size_prior_depth_err_pct=size_prior_depth_error_pct(subject, config.size_prior), residual=report["residual_final"],
+        size_prior_depth_err_pct=size_prior_depth_error_pct(subject), residual=report["residual_final"],
         F_true_pose_default_shape=F_true[0], F_true_pose_subject_shape=F_true[1],
         joints_outside_frame=report["joints_outside_frame"], parts_at_frame_border=report["parts_at_frame_border"],
-        gradient_refined=report["gradient_refined"], shape_est=np.asarray(shape).tolist(), shape_subject=subject_shape(subject).tolist(),
+        shape_est=np.asarray(shape).tolist(), shape_subject=subject_shape(subject).tolist(),
     )
+
+
+def calibration_config(d: dict) -> CalibrationConfig:
+    """A CalibrationConfig from its JSON form (``jaxmocap.serialize``): the steps'
+    configs as objects of their fields, the shape search's chosen by its ``"kind"``
+    ("simplex" or "population"; null: none)."""
+    return from_json(CalibrationConfig, d, "--config")
 
 
 def main(argv=None):
@@ -270,41 +282,20 @@ def main(argv=None):
                     help="gesture: the gestures' start pose (arms hanging, elbows a little bent towards the camera); "
                          "bent: elbows bent, forearms turned inwards (BENT_POSE_DEG); cactus: upper arms sideways, "
                          "forearms up, in the image plane (START_POSES['cactus']; the calibration is told)")
-    ap.add_argument("--arm-proposals", type=int, default=None,
-                    help="CalibrationConfig.arm_proposals (default: the config's)")
-    ap.add_argument("--config", default="{}", help="other CalibrationConfig fields as JSON, e.g. '{\"joint_pose\": true}'")
-    ap.add_argument("--gradient", action="store_true",
-                    help="refine pose and shape by BFGS through the soft rasterizer (CalibrationConfig.gradient = "
-                         "GRADIENT_SETTINGS)")
-    ap.add_argument("--neck", action="store_true", help="calibrate a model with a neck (MeshConfig(neck=True))")
-    ap.add_argument("--hand", choices=("ellipsoid", "paddle"), default="ellipsoid",
-                    help="the model's hand surface (MeshConfig.hand)")
+    ap.add_argument("--config", default="{}",
+                    help="CalibrationConfig as JSON (calibration_config), e.g. '{\"shape\": {\"kind\": \"population\"}}'")
     ap.add_argument("--prior-size", action="store_true",
                     help="scale each subject as a whole to the size prior's overall size (size_matched): the "
                          "proportions still differ by up to +-15 %% per segment, the depth/size ambiguity is gone")
     ap.add_argument("--trunk-below-vl5", type=float, default=None,
                     help="CalibrationConfig.trunk_below_vl5_mm: the calibration's model's trunk reaches this far "
                          "below vl5 (mm; default: the model's own, 320)")
-    ap.add_argument("--taper", default=None, metavar="UPPER,FORE",
-                    help="calibrate a model whose upper arms and forearms taper (MeshConfig.upper_arm_taper, "
-                         "forearm_taper: distal over proximal radius), e.g. 0.82,0.62 (ANSUR II)")
     ap.add_argument("--out", default="results/calibration")
     args = ap.parse_args(argv)
-    config = CalibrationConfig(**json.loads(args.config))
-    if args.arm_proposals is not None:
-        config = dataclasses.replace(config, arm_proposals=args.arm_proposals)
-    if args.gradient:
-        config = dataclasses.replace(config, gradient=GRADIENT_SETTINGS)
+    config = calibration_config(json.loads(args.config))
     if args.trunk_below_vl5 is not None:
         config = dataclasses.replace(config, trunk_below_vl5_mm=args.trunk_below_vl5)
-    mesh_config = jm.MeshConfig(neck=args.neck, hand=args.hand)
-    if args.taper:
-        up, fo = (float(v) for v in args.taper.split(","))
-        mesh_config = dataclasses.replace(mesh_config, upper_arm_taper=up, forearm_taper=fo)
-    if mesh_config != jm.MeshConfig():
-        model = jm.BodyModel.build(config=mesh_config)
-    else:
-        model = jm.default_model()
+    model = jm.default_model()
     size = tuple(int(v) for v in args.size.split("x"))
     rows = []
     for s in range(args.subjects):

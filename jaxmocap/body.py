@@ -204,8 +204,6 @@ class Proportions:
     head_half_height: float = 115.0
     head_half_depth: float = 98.0
     head_centre_height: float = 85.0  # skullbase -> head centre
-    neck_half_width: float = 58.0  # the neck (skin, head class), from the head down to the chest
-    neck_half_depth: float = 55.0
     upper_arm_radius: float = 48.0
     forearm_radius: float = 38.0
     hand_half_width: float = 42.0

@@ -91,3 +91,19 @@ class Camera(eqx.Module):
     def to_dict(self) -> dict:
         return dict(width=int(self.width), height=int(self.height), fx=float(self.fx), fy=float(self.fy),
                     cx=float(self.cx), cy=float(self.cy))
+
+
+def working_camera(camera: Camera, size: tuple[int, int] | None) -> Camera:
+    """The camera the tracker works with for frames of ``camera`` and a working size
+    (width, height): downsampled keeping the aspect ratio, never upsampled (None: the
+    frames' own camera)."""
+    if size is None:
+        return camera
+    w, h = size
+    if camera.width * h != camera.height * w:
+        # keep the aspect ratio: scale the width and height by the same factor
+        s = w / camera.width
+        w, h = int(round(camera.width * s)), int(round(camera.height * s))
+    if w >= camera.width:
+        return camera
+    return camera.scaled(w, h)

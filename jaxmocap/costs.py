@@ -153,18 +153,14 @@ def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, mod
     return F.reshape(-1)[:N], D.reshape(-1)[:N]
 
 
-@functools.lru_cache(maxsize=32)
-def _jitted(model_id, camera_key, config: RenderConfig):
-    model, camera = _MODELS[model_id], _CAMERAS[camera_key]
+@functools.partial(jax.jit, static_argnames=("model_key", "camera_key", "config"))
+def _evaluate_program(angles, translation, prepared, shape, *, model_key, camera_key, config: RenderConfig):
+    """:func:`evaluate_prepared` compiled per (model structure, camera, render config,
+    shapes): jit's own cache, keyed by the static arguments' values."""
+    from .mesh import model_of
 
-    def run(angles, translation, prepared, shape):
-        return evaluate_prepared(angles, translation, prepared, model=model, camera=camera, shape=shape, config=config)
-
-    return jax.jit(run)
-
-
-_MODELS: dict = {}
-_CAMERAS: dict = {}
+    return evaluate_prepared(angles, translation, prepared, model=model_of(model_key), camera=Camera(*camera_key),
+                             shape=shape, config=config)
 
 
 def evaluate_poses(angles, translation, observation, *, model: BodyModel, camera: Camera, shape=None,
@@ -180,11 +176,8 @@ def evaluate_poses(angles, translation, observation, *, model: BodyModel, camera
     angles = jnp.asarray(angles, jnp.float32)
     if angles.ndim == 1:
         angles = angles[None]
-    key_m = id(model)
-    _MODELS[key_m] = model
-    key_c = camera.cache_key()
-    _CAMERAS[key_c] = camera
-    return _jitted(key_m, key_c, config)(angles, translation, prepared, None if shape is None else jnp.asarray(shape, jnp.float32))
+    return _evaluate_program(angles, translation, prepared, None if shape is None else jnp.asarray(shape, jnp.float32),
+                             model_key=model.key, camera_key=camera.cache_key(), config=config)
 
 
 def soft_costs(angles, translation, observation, *, model: BodyModel, camera: Camera, shape=None,

@@ -36,7 +36,7 @@ import numpy as np
 
 from .body import ANGLE_NAMES, ARMS, CLOTHES, HEAD, N_ANGLES
 from .optim.simplex import minimise
-from .register import N_PARAMS, RegistrationConfig, _default_base_step
+from .register import N_PARAMS, _default_base_step
 
 # --- resampling -----------------------------------------------------------------------
 
@@ -159,8 +159,7 @@ def moved_parts(measures, tau: float) -> np.ndarray:
     return y > tau * np.maximum(ov, 1.0)
 
 
-def filter_step(state: FilterState, obs, moved, lower, upper, *, cost_fn, cfg: ParticleFilterConfig,
-                reg: RegistrationConfig):
+def filter_step(state: FilterState, obs, moved, lower, upper, *, cost_fn, cfg: ParticleFilterConfig):
     """One frame: resample, predict (diffusion / HPM / local optimisation), weigh.
 
     ``cost_fn(points (S, 23), obs) -> (F (S,), D (S,))``; ``moved`` (4,) bool from

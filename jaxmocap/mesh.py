@@ -41,51 +41,20 @@ class MeshConfig:
 
     triangles_per_segment: int = 64
     sleeve_fraction: float = 0.35
-    #: the head segment includes the neck down to the top of the chest (the convex hull
-    #: of head and neck, so the segment stays one convex piece for the rasterizer).  Off
-    #: by default: with it and a longer trunk the region tracker was worse on the avatar's
-    #: raising arms (3-D 225 against 150 mm, 2-D 6.0 against 3.5 px over 80 frames; the
-    #: trunk alone: 167 mm, 5.3 px), and calibration no better (README, Calibration); the
-    #: avatar's shirt reaches higher up the neck than the model's chest top
-    neck: bool = False
-    #: radius at the distal end over the radius at the proximal end of the upper arms and
-    #: forearms (1: cylinders, the default); the mean radius stays the Proportions' one.
-    #: Limbs taper (ANSUR II: wrist about 0.62 of the forearm's largest circumference,
-    #: the arm at the elbow about 0.82 of the biceps').  Measured in the calibration on
-    #: the avatar's frames with 0.82 / 0.62: worse (lengths 5.3 against 4.4 % off; the
-    #: forearms alone 5.2 against 5.9 %; README, Calibration), so the default stays 1
-    upper_arm_taper: float = 1.0
-    forearm_taper: float = 1.0
-    #: the hand's surface: "ellipsoid" (the default) or "paddle", a capsule of the
-    #: same length and width whose ends are rounded over ``hand_cap_fraction`` of the
-    #: half-width (a flat hand with the fingers together, as a rounded rectangle).  The
-    #: ellipse's outline covers less of the hand's: at the true pose on the avatar's
-    #: frames F was least with the forearm 2.5-5 % too short and the hand too long, with
-    #: the paddle 2.5-5 % too long.  In the whole calibration the paddle was no better
-    #: (README, Calibration), so the default stays
-    hand: str = "ellipsoid"
-    hand_cap_fraction: float = 1.0
 
     def __post_init__(self):
-        if self.hand not in ("ellipsoid", "paddle"):
-            raise ValueError(f"MeshConfig.hand must be 'ellipsoid' or 'paddle', got {self.hand!r}")
-        if not (0.1 <= self.hand_cap_fraction <= 2.0):
-            raise ValueError(f"MeshConfig.hand_cap_fraction must be in [0.1, 2], got {self.hand_cap_fraction!r}")
-        for name in ("upper_arm_taper", "forearm_taper"):
-            v = getattr(self, name)
-            if not (0.3 <= v <= 1.0):
-                raise ValueError(f"MeshConfig.{name} must be in [0.3, 1] (distal over proximal radius), got {v!r}")
+        if int(self.triangles_per_segment) < 16:
+            raise ValueError(f"MeshConfig.triangles_per_segment must be >= 16, got {self.triangles_per_segment!r}")
+        if not (0.0 <= self.sleeve_fraction < 1.0):
+            raise ValueError(f"MeshConfig.sleeve_fraction must be in [0, 1), got {self.sleeve_fraction!r}")
 
 
 def _capsule(n_around: int, y_top: float, y_bottom: float, rx: float, rz: float, cap_mm: float,
-             n_cyl: int = 2, rings_y: tuple[float, ...] = (), taper: float = 1.0) -> trimesh.Trimesh:
+             n_cyl: int = 2, rings_y: tuple[float, ...] = ()) -> trimesh.Trimesh:
     """An elliptic capsule along body y from y_bottom to y_top (outer extent): a profile
     of two quarter-circle caps (height ``cap_mm``) and a cylinder cut into ``n_cyl``
     rings, plus rings at ``rings_y`` (e.g. a sleeve border), revolved with
-    trimesh.creation.revolve (closed, outward normals).  With ``taper`` < 1 the radii
-    fall linearly from the top to the bottom end (bottom / top = taper, the mean over
-    the body ``rx``, ``rz``): a frustum between two caps, convex but for a slight kink
-    where the bottom cap meets it."""
+    trimesh.creation.revolve (closed, outward normals)."""
     cap = min(cap_mm, (y_top - y_bottom) / 2.0 - 1e-3)
     y0, y1 = y_bottom + cap, y_top - cap  # cylinder extent
     a = np.linspace(-np.pi / 2, 0.0, 3)
@@ -95,10 +64,6 @@ def _capsule(n_around: int, y_top: float, y_bottom: float, rx: float, rz: float,
     ys.update(float(y) for y in rings_y if y0 + 1.0 < y < y1 - 1.0)
     cyl = [(1.0, y) for y in sorted(ys)]
     profile = np.array(bottom + cyl + top)
-    if taper != 1.0:
-        top_scale = 2.0 / (1.0 + taper)
-        frac = np.clip((profile[:, 1] - y0) / max(y1 - y0, 1e-6), 0.0, 1.0)  # 0 at the bottom, 1 at the top
-        profile[:, 0] *= top_scale * (taper + (1.0 - taper) * frac)
     m = trimesh.creation.revolve(profile, sections=n_around)
     # revolve turns the profile about z: map its (x, y, z) to body (x, z, y), scale radii
     v = np.asarray(m.vertices)
@@ -115,30 +80,6 @@ def _ellipsoid(n: int, centre, radii) -> trimesh.Trimesh:
     return m
 
 
-def _head_and_neck(n: int, p: Proportions, neck: bool) -> trimesh.Trimesh:
-    """The head ellipsoid, or the convex hull of it and the neck's bottom ring.
-
-    The neck ends at the top of the chest (so that neither is painted over the other in
-    the rest pose).  A hull, not a union: the rasterizer fills
-    each single-class segment as one convex polygon; the hull's extra area is the
-    small wedge between the jaw and the neck."""
-    head = _ellipsoid(n, (0.0, p.head_centre_height, 10.0), (p.head_half_width, p.head_half_height, p.head_half_depth))
-    if not neck:
-        return head
-    # the neck ends at the chest's apex: lower, and the two would overlap, where the
-    # rasterizer's per-segment painter's order and a per-triangle z-buffer disagree
-    y_bottom = p.chest_length - p.skullbase_height  # in the head's (skullbase) frame
-    head_bottom = p.head_centre_height - p.head_half_height
-    if y_bottom >= head_bottom:
-        return head
-    k = max(8, 2 * n)
-    t = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
-    ring = np.stack([p.neck_half_width * np.cos(t), np.full(k, y_bottom), 10.0 + p.neck_half_depth * np.sin(t)], 1)
-    hull = trimesh.convex.convex_hull(np.concatenate([np.asarray(head.vertices), ring]))
-    hull.fix_normals()
-    return hull
-
-
 def segment_meshes(proportions: Proportions = Proportions(), config: MeshConfig = MeshConfig()) -> list[trimesh.Trimesh]:
     """The eight rest meshes, in SEGMENT_NAMES order, each in its joint's body frame."""
     p = proportions
@@ -148,20 +89,15 @@ def segment_meshes(proportions: Proportions = Proportions(), config: MeshConfig 
     n_cyl = max(2, round(t / (2 * n_around)) - 3)
     n_ell = max(4, round(math.sqrt(t / 3.0)))
     chest = _capsule(n_around, p.chest_length, -p.chest_below_vl5, p.chest_half_width, p.chest_half_depth, 70.0, n_cyl)
-    head = _head_and_neck(n_ell, p, config.neck)
+    head = _ellipsoid(n_ell, (0.0, p.head_centre_height, 10.0), (p.head_half_width, p.head_half_height,
+                                                                 p.head_half_depth))
     r_up = p.upper_arm_radius
     sleeve_y = -config.sleeve_fraction * p.upper_arm_length
-    upper = _capsule(n_around, r_up * 0.6, -p.upper_arm_length + 0.3 * r_up, r_up, r_up, r_up, n_cyl, (sleeve_y,),
-                     config.upper_arm_taper)
+    upper = _capsule(n_around, r_up * 0.6, -p.upper_arm_length + 0.3 * r_up, r_up, r_up, r_up, n_cyl, (sleeve_y,))
     r_fo = p.forearm_radius
-    fore = _capsule(n_around, r_fo * 0.5, -p.forearm_length, r_fo * 1.05, r_fo * 0.95, r_fo, n_cyl,
-                    taper=config.forearm_taper)
-    if config.hand == "paddle":
-        hand = _capsule(n_around, 0.0, -p.hand_length, p.hand_half_thickness, p.hand_half_width,
-                        config.hand_cap_fraction * p.hand_half_width, n_cyl)
-    else:
-        hand = _ellipsoid(n_ell, (0.0, -p.hand_length / 2.0, 0.0), (p.hand_half_thickness, p.hand_length / 2.0,
-                                                                     p.hand_half_width))
+    fore = _capsule(n_around, r_fo * 0.5, -p.forearm_length, r_fo * 1.05, r_fo * 0.95, r_fo, n_cyl)
+    hand = _ellipsoid(n_ell, (0.0, -p.hand_length / 2.0, 0.0), (p.hand_half_thickness, p.hand_length / 2.0,
+                                                                 p.hand_half_width))
     meshes = [chest, head, upper, fore, hand, upper.copy(), fore.copy(), hand.copy()]
     for m in meshes:
         m.fix_normals()
@@ -221,6 +157,12 @@ class BodyModel(eqx.Module):
         )
 
     @property
+    def key(self) -> tuple[Proportions, MeshConfig]:
+        """The model's static structure as a hashable value: every array of the model
+        is built from it (:func:`body_model`), so it keys the compiled programs."""
+        return (self.proportions, self.config)
+
+    @property
     def n_vertices(self) -> int:
         return int(self.vertices_local_mm.shape[0])
 
@@ -251,13 +193,28 @@ def pose_vertices(model: BodyModel, kin, shape) -> jnp.ndarray:
     return jnp.einsum("vij,vj->vi", R, v_local) + kin.t_cam_segment_mm[seg]
 
 
-@functools.lru_cache(maxsize=1)
+@functools.lru_cache(maxsize=16)
+def body_model(proportions: Proportions = Proportions(), config: MeshConfig = MeshConfig()) -> BodyModel:
+    """The body model of ``(proportions, config)``, built once per process.
+
+    A model is a deterministic function of these two hashable values
+    (:attr:`BodyModel.key`), so the compiled programs take the key as a static
+    argument and look the model up here: equal keys share one model and one program."""
+    import jax
+
+    with jax.ensure_compile_time_eval():  # concrete arrays even when first asked for inside a trace
+        return BodyModel.build(proportions, config)
+
+
+def model_of(key: tuple[Proportions, MeshConfig]) -> BodyModel:
+    """The model of a :attr:`BodyModel.key` (inside jitted programs)."""
+    return body_model(*key)
+
+
 def default_model() -> BodyModel:
-    """The tracker's default body model (default proportions and mesh resolution).
-
-    One instance per process: the compiled tracker steps are cached per model, so
-    repeated ``track`` calls do not recompile."""
-    return BodyModel.build()
+    """The tracker's default body model (default proportions and mesh resolution)."""
+    return body_model(Proportions(), MeshConfig())
 
 
-__all__ = ["MeshConfig", "BodyModel", "segment_meshes", "pose_vertices", "default_model", "N_SEGMENTS", "ARMS"]
+__all__ = ["MeshConfig", "BodyModel", "segment_meshes", "pose_vertices", "body_model", "model_of", "default_model",
+           "N_SEGMENTS", "ARMS"]

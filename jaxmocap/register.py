@@ -25,6 +25,8 @@ from .observation import Observation
 from .optim.simplex import BoundedNelderMead, initial_simplex, minimise
 
 N_PARAMS = N_ANGLES + 3
+#: the iteration cap of a compiled registration program (far above any budget)
+ITER_CAP = 1 << 20
 
 
 def _default_base_step() -> tuple[float, ...]:
@@ -102,6 +104,14 @@ class RegistrationConfig:
         if self.region_iters < 0 or self.edge_iters < 0:
             raise ValueError("iteration counts must be >= 0")
 
+    def compiled(self) -> "RegistrationConfig":
+        """The part of this config a compiled registration program is keyed by: the
+        iteration counts are passed as traced budgets (at most ``ITER_CAP``), so only
+        whether each step runs is structural, and configs that differ only in their
+        counts (time budgets, the allocation sweep) share one program."""
+        return dataclasses.replace(self, region_iters=ITER_CAP if self.region_iters > 0 else 0,
+                                   edge_iters=ITER_CAP if self.edge_iters > 0 else 0)
+
 
 class RegistrationResult(NamedTuple):
     angles: jnp.ndarray  # (20,)
@@ -122,8 +132,15 @@ def unpack(q):
 
 
 def search_box(translation_prev, cfg: RegistrationConfig):
+    """Bounds (lower, upper) of q (23,): Table 2-1 and the previous translation +- the
+    config's translation box."""
+    return box_around(translation_prev, cfg.translation_box_mm if cfg.optimise_translation else 0.0)
+
+
+def box_around(translation_prev, box_mm: float):
+    """Bounds (lower, upper) of q (23,): Table 2-1 and ``translation_prev`` +- ``box_mm``."""
     t = jnp.asarray(translation_prev, jnp.float32)
-    box = cfg.translation_box_mm if cfg.optimise_translation else 0.0
+    box = box_mm
     lower = jnp.concatenate([jnp.asarray(ANGLE_MIN_RAD, jnp.float32), t - box])
     upper = jnp.concatenate([jnp.asarray(ANGLE_MAX_RAD, jnp.float32), t + box])
     return lower, upper

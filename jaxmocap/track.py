@@ -1,9 +1,12 @@
 """``jaxmocap.track``: frames in, a 3-D pose per frame out.
 
 Pipeline per frame (thesis 3.2): image front end (background subtraction, three-class
-segmentation, edge distance map) -> registration starting from the previous frame's
-pose (region simplex, edge simplex, optional gradient refinement).  The first frame
-is calibrated (:mod:`jaxmocap.calibrate`) unless an initial pose is given.
+segmentation, edge distance map) -> one step of a tracker
+(:mod:`jaxmocap.trackers`: the single-hypothesis registration or the particle filter).
+The first frame is calibrated (:mod:`jaxmocap.calibrate`) unless an initial pose is given.
+
+:class:`Session` is that per-frame pipeline, fed one frame at a time: :func:`track`
+loops it over a sequence, and ``jaxmocap track`` over files and live cameras alike.
 
 Frames larger than the working resolution are downsampled for the front end and the
 rasterizer (``TrackerConfig.working_size``); joints always come back in the given
@@ -17,18 +20,19 @@ import time
 from typing import Sequence as Seq
 
 import cv2
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from .body import JOINT_NAMES, N_ANGLES, default_shape, forward_kinematics, validate_angles
+from .body import JOINT_NAMES, N_ANGLES
 from .calibrate import CalibrationConfig
-from .camera import Camera
+from .camera import Camera, working_camera
 from .evaluate import Errors, MistrackCriteria, joint_errors
-from .filter import ParticleFilterConfig, filter_step, init_state, motion_measures, moved_parts
+from .filter import ParticleFilterConfig
+from .frontend import FrontendConfig
 from .mesh import BodyModel, default_model
 from .observation import Observation
-from .register import RegistrationConfig, make_cost_fns, pack, register_frame, search_box, unpack
+from .register import RegistrationConfig
+from .render.config import RenderConfig
+from .trackers import FrameEstimate, make_tracker
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,7 +40,7 @@ class TrackerConfig:
     """Which tracker and its settings (thesis defaults).
 
     ``registration``: the single-hypothesis two-step registration (used when
-    ``particle_filter`` is None).  ``particle_filter``: track with the particle filter
+    ``particle_filter`` is None; its translation box also bounds the filter's).  ``particle_filter``: track with the particle filter
     of thesis chapter 4 and its heuristics instead.  ``working_size``:
     (width, height) the front end and rasterizer work at; larger frames are
     downsampled (None: the frames' own size).  ``time_budget_ms``: if set, the region
@@ -44,6 +48,8 @@ class TrackerConfig:
     (:mod:`jaxmocap.allocation`) for this per-frame budget.  ``calibrate``: fit the
     translation, pose and shape to the first frame when no initial pose is given, with
     the settings of ``calibration`` (:class:`~jaxmocap.calibrate.CalibrationConfig`).
+    ``frontend``: the image front end's settings; ``render``: how poses are rendered
+    and scored; ``mistrack``: when a frame counts as mistracked in the errors.
     """
 
     registration: RegistrationConfig = dataclasses.field(default_factory=RegistrationConfig)
@@ -52,9 +58,19 @@ class TrackerConfig:
     time_budget_ms: float | None = None
     calibrate: bool = True
     calibration: CalibrationConfig = dataclasses.field(default_factory=CalibrationConfig)
-    render: object | None = None  # jaxmocap.render.RenderConfig; None = its defaults
+    frontend: FrontendConfig = dataclasses.field(default_factory=FrontendConfig)
+    render: RenderConfig = dataclasses.field(default_factory=RenderConfig)
     mistrack: MistrackCriteria = dataclasses.field(default_factory=MistrackCriteria)
     progress: bool = True
+
+    def resolved_registration(self) -> RegistrationConfig:
+        """The registration settings with ``time_budget_ms`` turned into iteration counts
+        (the iteration-allocation curve, :mod:`jaxmocap.allocation`)."""
+        if self.time_budget_ms is None:
+            return self.registration
+        from .allocation import AllocationCurve
+
+        return AllocationCurve.load_default().config_for_budget(self.time_budget_ms, self.registration)
 
 
 @dataclasses.dataclass
@@ -75,6 +91,17 @@ class Track:
     joint_names: tuple[str, ...] = JOINT_NAMES
     config: TrackerConfig | None = None
     calibration: dict | None = None
+
+    @staticmethod
+    def from_estimates(estimates: Seq[FrameEstimate], *, shape, camera: Camera, config=None,
+                       calibration=None) -> "Track":
+        """The Track of per-frame estimates (any number, zero included)."""
+        T = len(estimates)
+        col = lambda name, shp: np.array([getattr(e, name) for e in estimates], np.float64).reshape((T,) + shp)  # noqa: E731
+        return Track(angles=col("angles", (N_ANGLES,)), translation=col("translation", (3,)),
+                     joints=col("joints_cam_mm", (len(JOINT_NAMES), 3)), region_residual=col("region_residual", ()),
+                     edge_residual=col("edge_residual", ()), seconds=col("seconds", ()), shape=np.asarray(shape),
+                     camera=camera, config=config, calibration=calibration)
 
     @property
     def n_frames(self) -> int:
@@ -139,77 +166,81 @@ def check_frames(frames, camera: Camera | None = None, what: str = "frames") -> 
     return out
 
 
-def _resize(frames: np.ndarray, size) -> np.ndarray:
-    if frames.shape[2] == size[0] and frames.shape[1] == size[1]:
-        return frames
-    return np.stack([cv2.resize(f, tuple(size), interpolation=cv2.INTER_AREA) for f in frames])
+def resize_to(image: np.ndarray, camera: Camera) -> np.ndarray:
+    """``image`` (H, W, 3) at ``camera``'s size (area interpolation; unchanged if it is)."""
+    if image.shape[1] == camera.width and image.shape[0] == camera.height:
+        return image
+    return cv2.resize(image, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
 
 
-def working_camera(camera: Camera, size) -> Camera:
-    """The camera the tracker works with for frames of ``camera`` and a working size
-    (width, height): downsampled keeping the aspect ratio, never upsampled."""
-    if size is None:
-        return camera
-    w, h = size
-    if camera.width * h != camera.height * w:
-        # keep the aspect ratio: scale the width and height by the same factor
-        s = w / camera.width
-        w, h = int(round(camera.width * s)), int(round(camera.height * s))
-    if w >= camera.width:
-        return camera
-    return camera.scaled(w, h)
+class Session:
+    """The per-frame pipeline (front end -> tracker step) of one tracked sequence, fed
+    one frame at a time: :meth:`push` takes a BGR frame at ``camera``'s size,
+    :meth:`push_observation` an observation at the working resolution (bypassing the
+    front end).  The front end is learned on ``background`` and the first frame (unless
+    a learned ``frontend`` is given), and the tracker starts on the first frame
+    (calibrated unless ``initial_pose`` is given).  :meth:`track` is the Track of the
+    frames pushed so far.  Raises what the front end or the tracker raise; the frames
+    tracked before stay in :meth:`track`.
+    """
 
+    def __init__(self, *, camera: Camera, background=None, config: TrackerConfig | None = None,
+                 initial_pose=None, shape=None, model: BodyModel | None = None, frontend=None):
+        self.config = config or TrackerConfig()
+        self.camera = camera
+        self.working_camera = working_camera(camera, self.config.working_size)
+        self.model = model or default_model()
+        self.tracker = make_tracker(self.config, self.model)
+        self.frontend = frontend
+        self._background = background
+        self._start = (initial_pose, shape)
+        self.state = None
+        self.estimates: list[FrameEstimate] = []
 
-# Compiled per-frame steps, cached by (model, camera, configs): the body model fixes the
-# renderer's static structure, so it is closed over rather than traced.
-_STEPS: dict = {}
+    def _learn(self, image: np.ndarray) -> None:
+        from .frontend import Frontend
 
+        bg = self._background
+        if bg is not None:
+            bg = np.stack([resize_to(b, self.working_camera) for b in check_frames(bg, self.camera, "background")])
+        self.frontend = Frontend(self.config.frontend).learn(bg, image)
 
-# Iteration counts are traced, not compiled in: configs that differ only in them share
-# one program (a cap far above any budget; only "step on / off" is structural).
-_ITER_CAP = 1 << 20
+    def push(self, image) -> FrameEstimate:
+        """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size."""
+        t0 = time.perf_counter()
+        image = resize_to(check_frames(image, self.camera)[0], self.working_camera)
+        if self.frontend is None:
+            self._learn(image)
+        return self._step(self.frontend.observe(image), t0)
 
+    def push_observation(self, observation: Observation) -> FrameEstimate:
+        """Track one frame given as an observation at the working resolution."""
+        return self._step(observation, time.perf_counter())
 
-def _register_step(model, camera, reg_cfg, render_config):
-    canonical = dataclasses.replace(reg_cfg, region_iters=_ITER_CAP if reg_cfg.region_iters > 0 else 0,
-                                    edge_iters=_ITER_CAP if reg_cfg.edge_iters > 0 else 0)
-    key = ("register", id(model), camera.cache_key(), canonical, render_config)
-    if key not in _STEPS:
-        def step(angles, translation, obs, shape, region_budget, edge_budget):
-            return register_frame(angles, translation, obs, model=model, camera=camera, shape=shape, cfg=canonical,
-                                  render_config=render_config, region_budget=region_budget, edge_budget=edge_budget)
+    def _step(self, observation, t0: float) -> FrameEstimate:
+        if self.state is None:
+            initial_pose, shape = self._start
+            self.state = self.tracker.init(observation, camera=self.working_camera, initial_pose=initial_pose,
+                                           shape=shape)
+        self.state, est = self.tracker.step(self.state, observation)
+        est = est._replace(seconds=time.perf_counter() - t0)
+        self.estimates.append(est)
+        return est
 
-        _STEPS[key] = (model, jax.jit(step))
-    fn = _STEPS[key][1]
-    budgets = (np.int32(reg_cfg.region_iters), np.int32(reg_cfg.edge_iters))
-    return lambda angles, translation, obs, shape: fn(angles, translation, obs, shape, *budgets)
+    @property
+    def shape(self) -> np.ndarray | None:
+        return None if self.state is None else np.asarray(self.state.shape)
 
+    @property
+    def calibration(self) -> dict | None:
+        return None if self.state is None else self.state.calibration
 
-def _filter_step(model, camera, pf_cfg, reg_cfg, render_config):
-    key = ("filter", id(model), camera.cache_key(), pf_cfg, reg_cfg, render_config)
-    if key not in _STEPS:
-        from .costs import prepare_observation
-
-        def step(state, obs, moved, translation_prev, shape):
-            lower, upper = search_box(translation_prev, reg_cfg)
-            _, _, both = make_cost_fns(model, camera, shape, render_config)
-            return filter_step(state, prepare_observation(obs), moved, lower, upper, cost_fn=both, cfg=pf_cfg,
-                               reg=reg_cfg)
-
-        _STEPS[key] = (model, jax.jit(step))
-    return _STEPS[key][1]
-
-
-def _part_map(angles, translation, model, camera, shape) -> np.ndarray:
-    """(H, W) int: 0 none, 1 torso, 2 head, 3 left arm, 4 right arm, of one pose."""
-    from .render.reference import render_reference
-
-    buf, _ = render_reference(angles, translation, model=model, camera=camera, shape=shape)
-    seg_part = np.array([1, 2, 3, 3, 3, 4, 4, 4])
-    out = np.zeros(buf.shape, np.int32)
-    hit = buf >= 0
-    out[hit] = seg_part[np.asarray(model.face_segment)[buf[hit]]]
-    return out
+    def track(self) -> Track:
+        """The frames tracked so far (``config`` shows the iteration counts used)."""
+        shape = self.shape if self.shape is not None else np.ones((8, 3))
+        config = dataclasses.replace(self.config, registration=self.config.resolved_registration())
+        return Track.from_estimates(self.estimates, shape=shape, camera=self.camera, config=config,
+                                    calibration=self.calibration)
 
 
 def track(
@@ -231,122 +262,38 @@ def track(
     None the first frame is calibrated (needs the subject facing the camera, nothing
     occluded).  ``shape``: known (8, 3) shape scales (skips shape calibration).
     ``observations``: precomputed per-frame observations at the working resolution
-    (bypasses the front end, e.g. ideal ones from true class maps).
+    (bypasses the front end, e.g. ideal ones from true class maps); ``frontend``: a
+    learned :class:`jaxmocap.Frontend` to use instead of learning one.
+    Raises :class:`TrackingError` (``partial``: the frames tracked before) when a later
+    frame fails or on Ctrl-C; what fails at the first frame (no face, the calibration,
+    bad settings) is raised as it is.
     """
     config = config or TrackerConfig()
     frames = check_frames(frames, camera)
     T = len(frames)
-    model = model or default_model()
-    wcam = working_camera(camera, config.working_size)
-    wframes = _resize(frames, (wcam.width, wcam.height))
-    reg_cfg = config.registration
-    if config.time_budget_ms is not None:
-        from .allocation import AllocationCurve
-
-        reg_cfg = AllocationCurve.load_default().config_for_budget(config.time_budget_ms, reg_cfg)
-        config = dataclasses.replace(config, registration=reg_cfg)  # Track.config shows the counts used
-    render_config = config.render
-    if render_config is None:
-        from .render import RenderConfig
-
-        render_config = RenderConfig()
-
-    if observations is None:
-        if frontend is None:
-            from .frontend import Frontend
-
-            frontend = Frontend()
-            bg = None if background is None else _resize(check_frames(background, camera, "background"),
-                                                         (wcam.width, wcam.height))
-            frontend.learn(bg, wframes[0])
-
-        def observe(i):
-            return frontend.observe(wframes[i])
-    else:
-        if len(observations) < T:
-            raise ValueError(f"{len(observations)} observations for {T} frames")
-
-        def observe(i):
-            return observations[i]
-
-    calib = None
-    shape_arr = default_shape() if shape is None else jnp.asarray(shape, jnp.float32)
-    if initial_pose is None:
-        if not config.calibrate:
-            raise ValueError("no initial pose given and calibration is off (TrackerConfig.calibrate=False)")
-        from .calibrate import calibrate
-
-        obs0 = observe(0)
-        shape_arr, (a0, t0), calib = calibrate(obs0, camera=wcam, model=model, shape=None if shape is None else shape_arr,
-                                               config=config.calibration)
-    else:
-        a0, t0 = initial_pose
-        a0 = validate_angles(a0, "initial pose")
-        t0 = np.asarray(t0, np.float64)
-        if t0.shape != (3,) or not np.isfinite(t0).all():
-            raise ValueError(f"initial translation must be 3 finite numbers (mm), got {t0}")
-
-    angles = np.zeros((T, N_ANGLES))
-    trans = np.zeros((T, 3))
-    F = np.zeros(T)
-    D = np.zeros(T)
-    secs = np.zeros(T)
-    a_prev, t_prev = jnp.asarray(a0, jnp.float32), jnp.asarray(t0, jnp.float32)
-
-    def partial(n):
-        return _make_track(angles[:n], trans[:n], F[:n], D[:n], secs[:n], shape_arr, camera, model, config, calib)
-
+    if observations is not None and len(observations) < T:
+        raise ValueError(f"{len(observations)} observations for {T} frames")
+    session = Session(camera=camera, background=background, config=config, initial_pose=initial_pose, shape=shape,
+                      model=model, frontend=frontend)
     it = range(T)
     if config.progress and T > 1:
         from tqdm.auto import tqdm
 
         it = tqdm(it, desc="tracking", unit="frame", leave=False)
-    pf = config.particle_filter
-    if pf is None:
-        reg_step = _register_step(model, wcam, reg_cfg, render_config)
-    else:
-        pf_step = _filter_step(model, wcam, pf, reg_cfg, render_config)
-    pf_state = init_state(pack(a_prev, t_prev), pf) if pf is not None else None
-    labels_prev = None
     for i in it:
-        t_start = time.perf_counter()
         try:
-            obs = observe(i)
-            if pf is None:
-                res = reg_step(a_prev, t_prev, obs, shape_arr)
-                a_i, t_i = np.asarray(res.angles), np.asarray(res.translation)
-                f_i, d_i = float(res.region_residual), float(res.edge_residual)
+            if observations is None:
+                session.push(frames[i])
             else:
-                labels_now = np.asarray(obs.labels)
-                if pf.partitioned_sampling and labels_prev is not None:
-                    parts = _part_map(np.asarray(a_prev), np.asarray(t_prev), model, wcam, shape_arr)
-                    moved = moved_parts(motion_measures(labels_prev, labels_now, parts), pf.motion_tau)
-                else:
-                    moved = np.ones(4, bool)
-                labels_prev = labels_now
-                pf_state, info = pf_step(pf_state, obs, jnp.asarray(moved), t_prev, shape_arr)
-                a_i, t_i = (np.asarray(v) for v in unpack(info.estimate))
-                best = int(jnp.argmax(pf_state.log_weights))
-                f_i, d_i = float(info.F[best]), float(info.D[best])
+                session.push_observation(observations[i])
         except KeyboardInterrupt:
-            raise TrackingError(f"interrupted at frame {i}; {i} frames tracked", partial(i), i, True) from None
-        except Exception as e:  # keep what was tracked
-            raise TrackingError(f"tracking failed at frame {i} ({type(e).__name__}: {e}); "
-                                f"{i} frames tracked are in .partial", partial(i), i) from e
-        if not (np.isfinite(a_i).all() and np.isfinite(t_i).all()):
+            raise TrackingError(f"interrupted at frame {i}; {i} frames tracked", session.track(), i, True) from None
+        except FloatingPointError:
             raise TrackingError(f"registration of frame {i} produced NaN; {i} frames tracked are in .partial",
-                                partial(i), i)
-        angles[i], trans[i] = a_i, t_i
-        F[i], D[i] = f_i, d_i
-        secs[i] = time.perf_counter() - t_start
-        a_prev, t_prev = jnp.asarray(a_i, jnp.float32), jnp.asarray(t_i, jnp.float32)
-    return partial(T)
-
-
-def _make_track(angles, trans, F, D, secs, shape, camera, model, config, calib) -> Track:
-    fk = jax.vmap(lambda a, t: forward_kinematics(a, t, shape, model.proportions).joints_cam_mm)
-    joints = np.asarray(fk(jnp.asarray(angles, jnp.float32), jnp.asarray(trans, jnp.float32))) if len(angles) else \
-        np.zeros((0, len(JOINT_NAMES), 3))
-    return Track(angles=angles.copy(), translation=trans.copy(), joints=joints, region_residual=F.copy(),
-                 edge_residual=D.copy(), seconds=secs.copy(), shape=np.asarray(shape), camera=camera,
-                 config=config, calibration=calib)
+                                session.track(), i) from None
+        except Exception as e:  # keep what was tracked
+            if not session.estimates:
+                raise  # the first frame (front end, calibration, bad settings): nothing was tracked
+            raise TrackingError(f"tracking failed at frame {i} ({type(e).__name__}: {e}); "
+                                f"{i} frames tracked are in .partial", session.track(), i) from e
+    return session.track()

@@ -1,6 +1,9 @@
-"""jaxmocap.calibrate: first-frame calibration (thesis 3.3), its helpers and input checks."""
+"""jaxmocap.calibrate: first-frame calibration (thesis 3.3), its steps, configs, helpers,
+compiled programs and input checks."""
 
 import dataclasses
+import importlib
+import typing
 import warnings
 
 import jax.numpy as jnp
@@ -11,17 +14,28 @@ import jaxmocap as jm
 from jaxmocap.calibrate import (
     CalibrationConfig,
     CalibrationError,
-    _normalise_shape,
+    DepthSearchConfig,
+    PopulationShapeSearch,
+    PoseAlignConfig,
+    SimplexShapeSearch,
     calibrate,
     joints_outside_frame,
+    normalise_shape,
     parts_at_frame_border,
-    silhouette_model,
-    silhouette_observation,
     size_scale,
 )
+from jaxmocap.optim.population import CrossEntropyConfig
 from jaxmocap.synth import make_sequence
 
-QUICK = CalibrationConfig(pose_iters=40, shape_iters=40, restart_factors=(1.0,), depth_steps=23)
+QUICK_ALIGN = PoseAlignConfig(iters=40, restart_factors=(1.0,))
+QUICK = CalibrationConfig(depth=DepthSearchConfig(depth_steps=23), align=QUICK_ALIGN,
+                          shape=SimplexShapeSearch(iters=40, restart_factors=(1.0,)))
+#: the calibration's submodules (``jaxmocap.calibrate`` the attribute of the package
+#: ``jaxmocap`` is the function)
+CAL = importlib.import_module("jaxmocap.calibrate")
+ALIGN = importlib.import_module("jaxmocap.calibrate.align")
+SHAPE = importlib.import_module("jaxmocap.calibrate.shape")
+DEPTH = importlib.import_module("jaxmocap.calibrate.depth")
 
 
 def _obs(labels):
@@ -44,23 +58,21 @@ def test_frame_without_a_head_is_a_clear_error():
 
 def test_shape_search_is_symmetric_and_keeps_the_size_prior():
     lw = jnp.asarray([1.1, 0.9, 0.8, 1.2, 1.25, 1.0, 0.95, 1.05, 1.3, 0.8])
-    bones = [0, 2, 3, 5, 6]  # chest, upper arms, forearms
-    for prior, segments in (("bones", bones), ("all", list(range(8)))):
-        s = np.asarray(_normalise_shape(lw, prior))
-        assert s.shape == (8, 3)
-        np.testing.assert_allclose(s[2:5], s[5:8])  # left arm == right arm
-        # overall size from the prior: the geometric mean over the prior's segments
-        assert np.exp(np.mean(np.log(s[segments, 0]))) == pytest.approx(1.0, rel=1e-5)
-        assert float(size_scale(s, prior)) == pytest.approx(1.0, rel=1e-5)
-        np.testing.assert_allclose(s[:, 1], s[:, 2])  # depth follows width
-        # length ratios between segments are kept
-        assert s[2, 0] / s[0, 0] == pytest.approx(1.25 / 1.1, rel=1e-5)
-        assert s[4, 0] / s[0, 0] == pytest.approx(1.3 / 1.1, rel=1e-5)
-    # with "bones" the head's and hands' lengths do not rescale the skeleton
-    big_hands = lw.at[8].set(1.3 * 1.2)
-    np.testing.assert_allclose(np.asarray(_normalise_shape(big_hands, "bones"))[[0, 2, 3]],
-                               np.asarray(_normalise_shape(lw, "bones"))[[0, 2, 3]], rtol=1e-6)
-    assert not np.allclose(np.asarray(_normalise_shape(big_hands))[0], np.asarray(_normalise_shape(lw))[0], rtol=1e-3)
+    s = np.asarray(normalise_shape(lw))
+    assert s.shape == (8, 3)
+    np.testing.assert_allclose(s[2:5], s[5:8])  # left arm == right arm
+    # overall size from the prior: the geometric mean of the eight length scales
+    assert np.exp(np.mean(np.log(s[:, 0]))) == pytest.approx(1.0, rel=1e-5)
+    assert float(size_scale(s)) == pytest.approx(1.0, rel=1e-5)
+    assert float(size_scale(jnp.asarray(s))) == pytest.approx(1.0, rel=1e-5)
+    np.testing.assert_allclose(s[:, 1], s[:, 2])  # depth follows width
+    np.testing.assert_allclose(s[[0, 1, 2, 3, 4], 1], lw[1::2], rtol=1e-6)  # the widths kept
+    # length ratios between segments are kept
+    assert s[2, 0] / s[0, 0] == pytest.approx(1.25 / 1.1, rel=1e-5)
+    assert s[4, 0] / s[0, 0] == pytest.approx(1.3 / 1.1, rel=1e-5)
+    # a larger head shortens every other segment (the size is held)
+    big_head = np.asarray(normalise_shape(lw.at[2].set(1.2)))
+    assert big_head[1, 0] > s[1, 0] and np.all(big_head[[0, 2, 3, 4], 0] < s[[0, 2, 3, 4], 0])
 
 
 def test_parts_at_frame_border_names_the_cut_parts():
@@ -75,85 +87,12 @@ def test_parts_at_frame_border_names_the_cut_parts():
     assert parts_at_frame_border(labels) == {"head": ["top"], "arms": ["top", "right"]}
 
 
-def test_silhouette_model_merges_arms_into_clothes():
-    model = jm.default_model()
-    sil = silhouette_model(model)
-    assert silhouette_model(model) is sil  # cached: the shape search compiles once
-    fc, sc = np.asarray(model.face_class), np.asarray(sil.face_class)
-    assert (fc == jm.ARMS).any() and not (sc == jm.ARMS).any()
-    np.testing.assert_array_equal(sc[fc == jm.HEAD], jm.HEAD)
-    np.testing.assert_array_equal(sc[fc != jm.HEAD], jm.CLOTHES)
-    labels = np.array([[0, 1, 2, 3]] * 2)
-    merged = np.asarray(silhouette_observation(_obs(labels)).labels)
-    np.testing.assert_array_equal(merged, [[0, 1, 3, 3]] * 2)
+def test_trunk_at_bound_names_the_angles_within_half_a_degree():
+    from jaxmocap.calibrate import trunk_at_bound
 
-
-def test_model_with_a_neck_down_to_the_chest():
-    # MeshConfig(neck=True): the head segment reaches down to the top of the chest
-    p = jm.Proportions()
-    with_neck = jm.BodyModel.build(config=jm.MeshConfig(neck=True)).segment_trimesh(1)
-    without = jm.default_model().segment_trimesh(1)
-    assert with_neck.is_convex and with_neck.is_watertight
-    assert without.bounds[0, 1] > -40.0  # the bare head ends near skullbase
-    assert with_neck.bounds[0, 1] == pytest.approx(-(p.skullbase_height - p.chest_length), abs=1e-3)  # the chest's top
-    assert with_neck.bounds[0, 1] > -(p.skullbase_height - p.shoulder_height)  # above the shoulder line
-
-
-def _radius_at(mesh, y_mm, band_mm=4.0):
-    v = np.asarray(mesh.vertices)
-    sel = np.abs(v[:, 1] - y_mm) < band_mm
-    return float(np.abs(v[sel, 0]).max())
-
-
-def test_tapered_limbs_keep_their_mean_radius():
-    # MeshConfig(upper_arm_taper, forearm_taper): the distal radius over the proximal one
-    p = jm.Proportions()
-    tapered = jm.BodyModel.build(config=jm.MeshConfig(upper_arm_taper=0.8, forearm_taper=0.6))
-    default = jm.default_model()
-    for seg, taper, r, y_hi, y_lo in ((2, 0.8, p.upper_arm_radius, 0.6 * p.upper_arm_radius - p.upper_arm_radius,
-                                       -p.upper_arm_length + 1.3 * p.upper_arm_radius),
-                                      (3, 0.6, 1.05 * p.forearm_radius, -0.5 * p.forearm_radius,
-                                       -p.forearm_length + p.forearm_radius)):
-        m, m0 = tapered.segment_trimesh(seg), default.segment_trimesh(seg)
-        assert m.is_watertight and m.is_winding_consistent and m.volume > 0
-        np.testing.assert_allclose(m.bounds[:, 1], m0.bounds[:, 1], atol=1e-3)  # the same length
-        top, bottom = _radius_at(m, y_hi), _radius_at(m, y_lo)  # at the ends of the frustum
-        assert bottom / top == pytest.approx(taper, rel=0.02)
-        assert (top + bottom) / 2 == pytest.approx(r, rel=0.02)  # the mean radius is the Proportions'
-        assert _radius_at(m0, y_hi) == pytest.approx(_radius_at(m0, y_lo), rel=1e-3)  # the default: cylinders
-    for bad in (0.0, 1.2, float("nan")):
-        with pytest.raises(ValueError, match="forearm_taper"):
-            jm.MeshConfig(forearm_taper=bad)
-
-
-def test_paddle_hand_fills_more_of_its_rectangle_at_the_same_extent():
-    # MeshConfig(hand="paddle"): a capsule hand of the ellipsoid's length, width and
-    # thickness, whose outline (palm towards the camera: body y by z) is a rounded rectangle
-    p = jm.Proportions()
-    paddle = jm.BodyModel.build(config=jm.MeshConfig(hand="paddle")).segment_trimesh(4)
-    ellipsoid = jm.default_model().segment_trimesh(4)
-    assert paddle.is_watertight and paddle.is_winding_consistent and paddle.is_convex
-    for m, tol_mm in ((paddle, 0.5), (ellipsoid, 5.0)):  # the coarse uv-sphere stops short of its poles
-        np.testing.assert_allclose(m.bounds[:, 1], [-p.hand_length, 0.0], atol=tol_mm)
-        np.testing.assert_allclose(m.bounds[1, [0, 2]], [p.hand_half_thickness, p.hand_half_width], rtol=0.06)
-
-    def outline_area(m):  # area of the hand's projection along body x
-        import cv2
-        yz = np.asarray(m.vertices)[:, [1, 2]].astype(np.float32)
-        return cv2.contourArea(cv2.convexHull(yz))
-
-    rect = p.hand_length * 2 * p.hand_half_width
-    # an ellipse covers at most pi/4 of its rectangle (the polygon less); a stadium with
-    # semicircular ends 1 - (1 - pi/4) 2w/L, 0.90 for the default hand (its polygon less)
-    stadium = 1 - (1 - np.pi / 4) * 2 * p.hand_half_width / p.hand_length
-    assert outline_area(ellipsoid) / rect < np.pi / 4
-    assert 0.8 < outline_area(paddle) / rect < stadium
-    assert outline_area(paddle) > 1.1 * outline_area(ellipsoid)
-    for bad in ("mitten", None):
-        with pytest.raises(ValueError, match="MeshConfig.hand"):
-            jm.MeshConfig(hand=bad)
-    with pytest.raises(ValueError, match="hand_cap_fraction"):
-        jm.MeshConfig(hand_cap_fraction=0.0)
+    trunk = {"vl5_torsion": 9.6, "vl5_roll": -9.4, "vl5_tilt": -9.7}
+    assert trunk_at_bound(trunk, 10.0) == ["vl5_torsion", "vl5_tilt"]
+    assert trunk_at_bound(trunk, 20.0) == [] and trunk_at_bound(trunk, None) == []
 
 
 def test_size_matched_subjects_keep_their_proportions():
@@ -171,6 +110,33 @@ def test_size_matched_subjects_keep_their_proportions():
         k = s1[0, 0] / s0[0, 0]
         np.testing.assert_allclose(s1, k * s0, rtol=1e-9)  # every dimension by the same factor
         assert abs(E.size_prior_depth_error_pct(subject)) > 0.05  # the drawn subjects are not of the prior's size
+
+
+def test_experiment_reads_the_config_layout_from_json():
+    # experiments/calibration.py --config: the steps' configs as objects, the shape
+    # search chosen by its "kind"
+    E = _experiment()
+    assert E.calibration_config({}) == CalibrationConfig()
+    c = E.calibration_config({"start_pose": {"elbow_flexion": -45}, "depth": {"depth_steps": 31},
+                              "align": {"upright_trunk_deg": 10, "restart_factors": [1.0]},
+                              "shape": {"kind": "population", "planar_arms_weight": 1.0,
+                                        "population": {"population": 64, "elite": 8}},
+                              "trunk_below_vl5_mm": 550})
+    assert c == CalibrationConfig(start_pose={"elbow_flexion": -45.0}, depth=DepthSearchConfig(depth_steps=31),
+                                  align=PoseAlignConfig(upright_trunk_deg=10.0, restart_factors=(1.0,)),
+                                  shape=PopulationShapeSearch(planar_arms_weight=1.0,
+                                                              population=CrossEntropyConfig(population=64, elite=8)),
+                                  trunk_below_vl5_mm=550.0)
+    from jaxmocap.serialize import to_json
+
+    assert E.calibration_config(to_json(c)) == c and to_json(c)["shape"]["kind"] == "population"
+    assert E.calibration_config({"shape": None}).shape is None
+    assert E.calibration_config({"shape": {"kind": "simplex", "iters": 7}}).shape == SimplexShapeSearch(iters=7)
+    for bad, match in (({"shape": {"kind": "gradient"}}, "shape.kind must be one of"),
+                       ({"shape": {"iters": 7}}, "kind"), ({"gradient": {"max_steps": 4}}, "unknown setting"),
+                       ({"align": {"iters": 0}}, "PoseAlignConfig.iters")):
+        with pytest.raises(ValueError, match=match):
+            E.calibration_config(bad)
 
 
 def test_posed_first_frames_keep_the_raised_hands_in_view():
@@ -205,34 +171,81 @@ def test_joints_outside_frame_names_the_cut_joints():
     assert joints_outside_frame(far.angles[0], far.translation[0], shape, cam) == []
 
 
-def test_quick_calibration_finds_the_depth_and_reports():
-    # a smoke test of the whole calibration with few iterations on a small frame; its
-    # accuracy is measured by the slow tests below and experiments/calibration.py
-    seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
-    obs = jm.observation_from_class_map(seq.class_maps[0])
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)  # few iterations: a high residual
-        shape, (a, t), report = calibrate(obs, camera=seq.camera, model=jm.default_model(), config=QUICK)
-    assert shape.shape == (8, 3) and a.shape == (20,) and t.shape == (3,)
-    assert jm.within_limits(a[None]).all()
-    np.testing.assert_allclose(shape[2:5], shape[5:8])
-    depth = float(seq.translation[0, 2])
-    assert abs(report["depth_mm"] - depth) < 0.10 * depth  # searched over 0.8-3 m
-    assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
-    assert report["joints_outside_frame"] == []
-    border = parts_at_frame_border(seq.class_maps[0])
-    assert report["parts_at_frame_border"] == border
-    assert any("reaches the frame's edge" in str(w.message) for w in caught) == bool(border)
+# ---------------------------------------------------------------------------
+# Configs: one per step, each validated on its own
+# ---------------------------------------------------------------------------
 
 
-def test_config_rejects_bad_settings():
-    for bad in (dict(shape_classes="edges"), dict(depth_min_mm=3000.0), dict(shape_min=1.1), dict(shape_rounds=0),
-                dict(arm_proposals=-1), dict(restart_factors=()), dict(planar_arms_weight=-1.0),
-                dict(planar_arms_weight=float("nan")), dict(trunk_below_vl5_mm=0.0),
-                dict(trunk_below_vl5_mm=float("nan")), dict(upright_trunk_deg=0.0), dict(upright_trunk_deg=True),
-                dict(upright_trunk_deg=float("nan")), dict(upright_trunk_deg="10"), dict(size_prior="stature")):
-        with pytest.raises(ValueError, match="CalibrationConfig"):
-            dataclasses.replace(CalibrationConfig(), **bad)
+@pytest.mark.parametrize("make, match", [
+    (lambda: DepthSearchConfig(depth_min_mm=3000.0), "DepthSearchConfig needs depth_min_mm < depth_max_mm"),
+    (lambda: DepthSearchConfig(depth_min_mm=0.0), "DepthSearchConfig.depth_min_mm"),
+    (lambda: DepthSearchConfig(depth_max_mm=float("nan")), "DepthSearchConfig.depth_max_mm"),
+    (lambda: DepthSearchConfig(depth_steps=1), "DepthSearchConfig.depth_steps"),
+    (lambda: DepthSearchConfig(depth_steps=4.5), "DepthSearchConfig.depth_steps"),
+    (lambda: PoseAlignConfig(iters=0), "PoseAlignConfig.iters"),
+    (lambda: PoseAlignConfig(iters=True), "PoseAlignConfig.iters"),
+    (lambda: PoseAlignConfig(restart_factors=()), "PoseAlignConfig.restart_factors"),
+    (lambda: PoseAlignConfig(restart_factors=(1.0, -1.0)), "PoseAlignConfig.restart_factors"),
+    (lambda: PoseAlignConfig(restart_factors=5), "PoseAlignConfig.restart_factors"),
+    (lambda: PoseAlignConfig(upright_trunk_deg=0.0), "PoseAlignConfig.upright_trunk_deg"),
+    (lambda: PoseAlignConfig(upright_trunk_deg=True), "PoseAlignConfig.upright_trunk_deg"),
+    (lambda: PoseAlignConfig(upright_trunk_deg=float("nan")), "PoseAlignConfig.upright_trunk_deg"),
+    (lambda: PoseAlignConfig(upright_trunk_deg="10"), "PoseAlignConfig.upright_trunk_deg"),
+    (lambda: SimplexShapeSearch(shape_min=1.1), "SimplexShapeSearch needs 0 < shape_min < 1 < shape_max"),
+    (lambda: SimplexShapeSearch(shape_max=float("nan")), "SimplexShapeSearch needs"),
+    (lambda: SimplexShapeSearch(iters=0), "SimplexShapeSearch.iters"),
+    (lambda: SimplexShapeSearch(restart_factors=()), "SimplexShapeSearch.restart_factors"),
+    (lambda: SimplexShapeSearch(kind="population"), "SimplexShapeSearch.kind must be 'simplex'"),
+    (lambda: PopulationShapeSearch(kind="simplex"), "PopulationShapeSearch.kind must be 'population'"),
+    (lambda: PopulationShapeSearch(population=5), "PopulationShapeSearch.population must be a CrossEntropyConfig"),
+    (lambda: PopulationShapeSearch(population={"population": 64}), "PopulationShapeSearch.population"),
+    (lambda: PopulationShapeSearch(planar_arms_weight=-1.0), "PopulationShapeSearch.planar_arms_weight"),
+    (lambda: PopulationShapeSearch(planar_arms_weight=float("nan")), "PopulationShapeSearch.planar_arms_weight"),
+    (lambda: CalibrationConfig(depth={"depth_steps": 3}), "CalibrationConfig.depth must be a DepthSearchConfig"),
+    (lambda: CalibrationConfig(align=None), "CalibrationConfig.align must be a PoseAlignConfig"),
+    (lambda: CalibrationConfig(shape="population"), "CalibrationConfig.shape must be a SimplexShapeSearch"),
+    (lambda: CalibrationConfig(shape=CrossEntropyConfig()), "CalibrationConfig.shape must be"),
+    (lambda: CalibrationConfig(trunk_below_vl5_mm=0.0), "CalibrationConfig.trunk_below_vl5_mm"),
+    (lambda: CalibrationConfig(trunk_below_vl5_mm=float("nan")), "CalibrationConfig.trunk_below_vl5_mm"),
+    (lambda: CalibrationConfig(warn_residual=float("nan")), "CalibrationConfig.warn_residual"),
+    (lambda: CalibrationConfig(start_abduct_deg="15"), "CalibrationConfig.start_abduct_deg"),
+    (lambda: CalibrationConfig(start_elbow_deg=30.0), "outside its Table 2-1 range"),
+])
+def test_configs_reject_bad_settings_with_the_field_named(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_configs_are_hashable_values_with_their_defaults():
+    assert CalibrationConfig() == CalibrationConfig() and hash(CalibrationConfig()) == hash(CalibrationConfig())
+    c = CalibrationConfig()
+    assert c.depth == DepthSearchConfig(800.0, 3000.0, 45)
+    assert c.align == PoseAlignConfig(200, (2.0, 1.0, 0.5), None)
+    assert c.shape == SimplexShapeSearch("simplex", 200, (2.0, 1.0, 0.5), 0.75, 1.30)  # the default: the simplex
+    assert PopulationShapeSearch() == PopulationShapeSearch("population", CrossEntropyConfig(), 0.0)
+    assert (c.start_pose, c.start_abduct_deg, c.start_elbow_deg, c.trunk_below_vl5_mm, c.warn_residual) == (
+        "hanging", 15.0, -10.0, None, 0.35)
+    # JSON's lists become tuples, numbers floats: equal configs hash equal (static jit keys)
+    a = PoseAlignConfig(restart_factors=[2, 1, 0.5], upright_trunk_deg=10)
+    assert a == PoseAlignConfig(upright_trunk_deg=10.0) and hash(a) == hash(PoseAlignConfig(upright_trunk_deg=10.0))
+    assert type(a.upright_trunk_deg) is float and CalibrationConfig(trunk_below_vl5_mm=550).trunk_below_vl5_mm == 550.0
+    assert dataclasses.replace(c, depth=DepthSearchConfig(depth_max_mm=2500.0)) != c
+
+
+def test_shape_searches_are_a_union_discriminated_by_kind():
+    # what the JSON conversion reads: the union's members and their Literal "kind"s
+    hints = typing.get_type_hints(CalibrationConfig)
+    assert set(typing.get_args(hints["shape"])) == {SimplexShapeSearch, PopulationShapeSearch, type(None)}
+    assert hints["depth"] is DepthSearchConfig and hints["align"] is PoseAlignConfig
+    for cls, kind in ((SimplexShapeSearch, "simplex"), (PopulationShapeSearch, "population")):
+        assert typing.get_type_hints(cls)["kind"] == typing.Literal[kind] and cls().kind == kind
+    assert typing.get_type_hints(PopulationShapeSearch)["population"] is CrossEntropyConfig
+    # the retired options are gone
+    names = {f.name for f in dataclasses.fields(CalibrationConfig)}
+    for cls in (DepthSearchConfig, PoseAlignConfig, SimplexShapeSearch, PopulationShapeSearch):
+        names |= {f.name for f in dataclasses.fields(cls)}
+    assert not names & {"gradient", "size_prior", "shape_classes", "joint_pose", "arm_proposals", "shape_rounds",
+                        "shape_search", "adjust_shape"}
 
 
 def test_upright_trunk_bounds_only_the_trunk_angles():
@@ -255,51 +268,63 @@ def test_upright_trunk_bounds_only_the_trunk_angles():
     none = calibration_pose_box(t, reg, None)
     np.testing.assert_array_equal(np.asarray(none[0]), lo0)
     np.testing.assert_array_equal(np.asarray(none[1]), hi0)
-    assert CalibrationConfig(upright_trunk_deg=10).upright_trunk_deg == 10.0 and CalibrationConfig().upright_trunk_deg is None
+    assert PoseAlignConfig(upright_trunk_deg=10).upright_trunk_deg == 10.0
+    assert PoseAlignConfig().upright_trunk_deg is None
 
 
-def test_configs_share_the_programs_of_the_fields_they_agree_on():
-    # one jitted program per distinct program: a second jit of the same program in one
-    # process is read back from the persistent compilation cache, which aborted the
-    # process (jaxlib 0.10.2, CPU).  Building the jitted functions compiles nothing.
-    from jaxmocap.calibrate import _calibration_steps
-    from jaxmocap.render import RenderConfig
+def test_start_pose_presets_and_their_errors():
+    from jaxmocap.body import ANGLE_INDEX
+    from jaxmocap.calibrate import START_POSES, start_angles
 
-    model, cam, rc = jm.default_model(), jm.Camera.default(), RenderConfig()
-    base = QUICK
-    grad = dataclasses.replace(base, gradient={"max_steps": 4}, planar_arms_weight=1.0, depth_steps=31)
-    grad2 = dataclasses.replace(grad, depth_steps=41, start_pose="cactus", warn_residual=0.5)
-    a0, s0, r0 = _calibration_steps(model, cam, base, rc)
-    a1, s1, r1 = _calibration_steps(model, cam, grad, rc)
-    a2, s2, r2 = _calibration_steps(model, cam, grad2, rc)
-    assert r0 is None and r1 is not None
-    assert a0 is a1 is a2 and s0 is s1 is s2 and r1 is r2
-    other = _calibration_steps(model, cam, dataclasses.replace(grad, upright_trunk_deg=10.0), rc)
-    assert other[0] is not a0 and other[2] is not r1  # the trunk's bound is in both programs
+    def angles(c):
+        return start_angles(c.start_pose, c.start_abduct_deg, c.start_elbow_deg)
+
+    # the default: arms slightly abducted (mirrored), elbows a little flexed, the rest 0
+    a = np.degrees(angles(CalibrationConfig()))
+    assert a[ANGLE_INDEX["l_shoulder_abduct"]] == pytest.approx(15.0)
+    assert a[ANGLE_INDEX["r_shoulder_abduct"]] == pytest.approx(-15.0)
+    assert a[ANGLE_INDEX["l_elbow_flexion"]] == a[ANGLE_INDEX["r_elbow_flexion"]] == pytest.approx(-10.0)
+    assert np.count_nonzero(a) == 4
+    # "cactus": upper arms horizontal to the sides, forearms straight up, all in the
+    # image plane (camera frame: x right, y down, z forward)
+    a = angles(CalibrationConfig(start_pose="cactus"))
+    j = np.asarray(jm.joints_cam_mm(jnp.asarray(a, jnp.float32), jnp.asarray([0.0, 0.0, 2000.0])))
+    ix = {n: i for i, n in enumerate(jm.JOINT_NAMES)}
+    for side, outward in (("l", 1.0), ("r", -1.0)):
+        upper = j[ix[f"{side}_elbow"]] - j[ix[f"{side}_shoulder"]]
+        fore = j[ix[f"{side}_wrist"]] - j[ix[f"{side}_elbow"]]
+        np.testing.assert_allclose(upper / np.linalg.norm(upper), [outward, 0.0, 0.0], atol=1e-3)
+        np.testing.assert_allclose(fore / np.linalg.norm(fore), [0.0, -1.0, 0.0], atol=1e-3)
+    # the left arm's angles as a dict (from JSON): mirrored, kept as sorted pairs (hashable)
+    c = CalibrationConfig(start_pose={"elbow_flexion": -45, "shoulder_abduct": 30})
+    assert c.start_pose == (("elbow_flexion", -45.0), ("shoulder_abduct", 30.0)) and hash(c) is not None
+    a = np.degrees(angles(c))
+    assert a[ANGLE_INDEX["r_shoulder_abduct"]] == pytest.approx(-30.0) and a[ANGLE_INDEX["r_elbow_flexion"]] == -45.0
+    assert CalibrationConfig(start_pose=[["elbow_flexion", -45], ["shoulder_abduct", 30]]) == c  # JSON pairs
+    assert set(START_POSES) == {"cactus"}
+    for bad, match in (("tpose", "start_pose must be"), ({"elbow": -10}, "unknown arm angle 'elbow'"),
+                       ({"elbow_flexion": 30}, "outside its Table 2-1 range"), (3, "start_pose must be")):
+        with pytest.raises(ValueError, match=match):
+            CalibrationConfig(start_pose=bad)
 
 
-def test_population_search_settings_and_their_programs():
-    from jaxmocap.calibrate import _calibration_steps
-    from jaxmocap.optim.population import CrossEntropyConfig
-    from jaxmocap.render import RenderConfig
+def test_trunk_model_only_lengthens_the_trunk():
+    from jaxmocap.calibrate import trunk_model
+    from jaxmocap.mesh import body_model
 
-    c = CalibrationConfig(shape_search="population", population={"population": 64, "elite": 8})  # as from JSON
-    assert c.population == CrossEntropyConfig(population=64, elite=8) and CalibrationConfig().shape_search == "simplex"
-    for bad in (dict(shape_search="cma"), dict(population=5)):
-        with pytest.raises(ValueError, match="CalibrationConfig"):
-            CalibrationConfig(**bad)
-    # the population search replaces the shape step only: the pose alignment and the
-    # gradient refinement are the simplex configuration's programs
-    model, cam, rc = jm.default_model(), jm.Camera.default(), RenderConfig()
-    simplex = dataclasses.replace(QUICK, gradient={"max_steps": 4})
-    a0, s0, r0 = _calibration_steps(model, cam, simplex, rc)
-    a1, s1, r1 = _calibration_steps(model, cam, dataclasses.replace(simplex, shape_search="population"), rc)
-    assert s1 is not s0 and r1 is r0 and a1 is a0
-    # it reads the planar prior (the simplex's shape step does not) and none of the simplex's settings
-    pop = dataclasses.replace(simplex, shape_search="population")
-    assert _calibration_steps(model, cam, dataclasses.replace(pop, shape_iters=7, joint_pose=True), rc)[1] is s1
-    assert _calibration_steps(model, cam, dataclasses.replace(pop, planar_arms_weight=1.0), rc)[1] is not s1
-    assert _calibration_steps(model, cam, dataclasses.replace(simplex, planar_arms_weight=1.0), rc)[1] is s0
+    model = jm.default_model()
+    assert trunk_model(model, None) is model and trunk_model(model, 320.0) is model  # its own length
+    long = trunk_model(model, 550.0)
+    # one model per key and process: the programs keyed by it compile once per length
+    assert trunk_model(model, 550.0) is long
+    assert long is body_model(dataclasses.replace(model.proportions, chest_below_vl5=550.0), model.config)
+    assert long.key != model.key and long.key[0].chest_below_vl5 == 550.0 and long.key[1] == model.config
+    assert long.segment_trimesh(0).bounds[0, 1] == pytest.approx(-550.0, abs=1e-3)
+    assert model.segment_trimesh(0).bounds[0, 1] == pytest.approx(-320.0, abs=1e-3)
+    np.testing.assert_allclose(long.segment_trimesh(0).bounds[1], model.segment_trimesh(0).bounds[1], atol=1e-3)
+    for s in range(1, 8):  # every other segment, and so the joints, unchanged
+        np.testing.assert_array_equal(long.segment_trimesh(s).vertices, model.segment_trimesh(s).vertices)
+    assert long.proportions.joint_offsets_mm().tolist() == model.proportions.joint_offsets_mm().tolist()
 
 
 def test_a_scene_scaled_about_the_camera_projects_the_same():
@@ -321,114 +346,222 @@ def test_a_scene_scaled_about_the_camera_projects_the_same():
             assert (ref > 0).sum() > 2000 and (out != ref).sum() == 0
 
 
-def test_config_takes_the_gradient_refinement_as_config_or_dict():
-    from jaxmocap.register import GradientConfig
-
-    assert CalibrationConfig().gradient is None
-    c = CalibrationConfig(gradient={"max_steps": 5})  # as from JSON
-    assert c.gradient == GradientConfig(max_steps=5) and hash(c) == hash(CalibrationConfig(gradient=GradientConfig(max_steps=5)))
-    with pytest.raises(ValueError, match="CalibrationConfig.gradient"):
-        CalibrationConfig(gradient=5)
+# ---------------------------------------------------------------------------
+# The steps' programs: keyed by what each reads
+# ---------------------------------------------------------------------------
 
 
-def test_start_pose_presets_and_their_errors():
-    from jaxmocap.body import ANGLE_INDEX
-    from jaxmocap.calibrate import START_POSES, _start_angles
+class _Programs:
+    """Stand-ins for the steps' compiled programs that record their static arguments
+    (nothing is compiled)."""
 
-    # the default: arms slightly abducted (mirrored), elbows a little flexed, the rest 0
-    a = np.degrees(_start_angles(CalibrationConfig()))
-    assert a[ANGLE_INDEX["l_shoulder_abduct"]] == pytest.approx(15.0)
-    assert a[ANGLE_INDEX["r_shoulder_abduct"]] == pytest.approx(-15.0)
-    assert a[ANGLE_INDEX["l_elbow_flexion"]] == a[ANGLE_INDEX["r_elbow_flexion"]] == pytest.approx(-10.0)
-    assert np.count_nonzero(a) == 4
-    # "cactus": upper arms horizontal to the sides, forearms straight up, all in the
-    # image plane (camera frame: x right, y down, z forward)
-    a = _start_angles(CalibrationConfig(start_pose="cactus"))
-    j = np.asarray(jm.joints_cam_mm(jnp.asarray(a, jnp.float32), jnp.asarray([0.0, 0.0, 2000.0])))
-    ix = {n: i for i, n in enumerate(jm.JOINT_NAMES)}
-    for side, outward in (("l", 1.0), ("r", -1.0)):
-        upper = j[ix[f"{side}_elbow"]] - j[ix[f"{side}_shoulder"]]
-        fore = j[ix[f"{side}_wrist"]] - j[ix[f"{side}_elbow"]]
-        np.testing.assert_allclose(upper / np.linalg.norm(upper), [outward, 0.0, 0.0], atol=1e-3)
-        np.testing.assert_allclose(fore / np.linalg.norm(fore), [0.0, -1.0, 0.0], atol=1e-3)
-    # the left arm's angles as a dict (from JSON): mirrored, hashable for the compile cache
-    c = CalibrationConfig(start_pose={"elbow_flexion": -45, "shoulder_abduct": 30})
-    assert c.start_pose == (("elbow_flexion", -45.0), ("shoulder_abduct", 30.0)) and hash(c) is not None
-    a = np.degrees(_start_angles(c))
-    assert a[ANGLE_INDEX["r_shoulder_abduct"]] == pytest.approx(-30.0) and a[ANGLE_INDEX["r_elbow_flexion"]] == -45.0
-    assert CalibrationConfig(start_pose=[["elbow_flexion", -45], ["shoulder_abduct", 30]]) == c  # JSON pairs
-    assert set(START_POSES) == {"cactus"}
-    for bad, match in (("tpose", "start_pose must be"), ({"elbow": -10}, "unknown arm angle 'elbow'"),
-                       ({"elbow_flexion": 30}, "outside its Table 2-1 range"), (3, "start_pose must be")):
-        with pytest.raises(ValueError, match=match):
-            CalibrationConfig(start_pose=bad)
+    def __init__(self, monkeypatch):
+        self.calls = []
+        monkeypatch.setattr(DEPTH, "evaluate_poses", self.evaluate_poses)
+        monkeypatch.setattr(ALIGN, "align_program", self.align)
+        monkeypatch.setattr(SHAPE, "simplex_shape_program", self.simplex)
+        monkeypatch.setattr(SHAPE, "population_shape_program", self.population)
+
+    def evaluate_poses(self, angles, translation, prepared, *, model, camera, shape, config):
+        self.calls.append(("evaluate", dict(model_key=model.key, camera_key=camera.cache_key(), config=config,
+                                            batch=len(angles))))
+        z = np.asarray(translation)[:, 2]
+        return jnp.asarray(np.abs(z - 1600.0) / 1000.0, jnp.float32), jnp.zeros(len(z))
+
+    def align(self, angles, translation, shape, prepared, **static):
+        self.calls.append(("align", static))
+        return (angles, translation), jnp.float32(0.2)
+
+    def simplex(self, angles, translation, prepared, **static):
+        self.calls.append(("simplex", static))
+        return jnp.full(10, 1.05, jnp.float32)
+
+    def population(self, angles, translation, prepared, **static):
+        self.calls.append(("population", static))
+        return jnp.full(10, 0.95, jnp.float32), angles, translation
+
+    def run(self, config, shape=None, model=None, camera=None):
+        seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1600.0)
+        self.calls = []
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            calibrate(jm.observation_from_class_map(seq.class_maps[0]), camera=camera or seq.camera,
+                      model=model or jm.default_model(), shape=shape, config=config)
+        return self.calls
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("options", [dict(shape_classes="silhouette"), dict(joint_pose=True),
-                                     dict(arm_proposals=16), dict(shape_rounds=2),
-                                     dict(gradient={"max_steps": 4}),
-                                     dict(gradient={"max_steps": 4}, planar_arms_weight=1.0, start_pose="cactus"),
-                                     dict(trunk_below_vl5_mm=550.0), dict(upright_trunk_deg=3.0),
-                                     dict(size_prior="bones"),
-                                     dict(shape_search="population", population={"population": 32, "elite": 4,
-                                                                                 "generations": 5}),
-                                     dict(shape_search="population", population={"population": 32, "elite": 4,
-                                                                                 "generations": 5},
-                                          planar_arms_weight=1.0, start_pose="cactus", size_prior="bones",
-                                          upright_trunk_deg=3.0, gradient={"max_steps": 4})])
-def test_calibration_options_run_and_keep_the_contract(options):
+def test_each_step_reads_only_its_own_config(monkeypatch):
+    from jaxmocap.calibrate import trunk_model
+    from jaxmocap.render import RenderConfig
+
+    programs = _Programs(monkeypatch)
+    model, rc = jm.default_model(), RenderConfig()
+    cam = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60).camera
+    keys = dict(model_key=model.key, camera_key=cam.cache_key(), render_config=rc)
+    calls = programs.run(QUICK)
+    assert [c[0] for c in calls] == ["evaluate", "evaluate", "align", "simplex", "align"]
+    assert calls[0][1] == calls[1][1] == dict(model_key=model.key, camera_key=cam.cache_key(), config=rc, batch=23)
+    assert calls[2][1] == calls[4][1] == dict(keys, config=QUICK.align)
+    assert calls[3][1] == dict(keys, config=QUICK.shape)
+    # the population search reads the alignment's trunk bound (it searches the pose in its box)
+    pop = dataclasses.replace(QUICK, shape=PopulationShapeSearch(planar_arms_weight=1.0),
+                              align=dataclasses.replace(QUICK_ALIGN, upright_trunk_deg=10.0))
+    calls = programs.run(pop)
+    assert [c[0] for c in calls] == ["evaluate", "evaluate", "align", "population", "align"]
+    assert calls[3][1] == dict(keys, config=pop.shape, upright_trunk_deg=10.0)
+    # no shape search, or a known shape: the depth search and one alignment
+    assert [c[0] for c in programs.run(dataclasses.replace(QUICK, shape=None))] == ["evaluate", "evaluate", "align"]
+    assert [c[0] for c in programs.run(QUICK, shape=np.ones((8, 3)))] == ["evaluate", "evaluate", "align"]
+    # the longer trunk is a model of its own in every step
+    calls = programs.run(dataclasses.replace(QUICK, trunk_below_vl5_mm=550.0))
+    assert {c[1]["model_key"] for c in calls} == {trunk_model(model, 550.0).key}
+
+
+def test_configs_share_the_programs_of_the_steps_they_agree_on(monkeypatch):
+    # what decides sharing: two configs share a step's program where its static
+    # arguments are equal, whatever else differs
+    programs = _Programs(monkeypatch)
+
+    def statics(config):
+        return {name: static for name, static in programs.run(config)}
+
+    base = statics(QUICK)
+    other_depth = statics(dataclasses.replace(QUICK, depth=DepthSearchConfig(1000.0, 2500.0, 23), start_pose="cactus",
+                                              warn_residual=0.5))
+    assert other_depth == base  # the depth range, the start pose and the threshold are traced or read outside
+    population = statics(dataclasses.replace(QUICK, shape=PopulationShapeSearch()))
+    assert population["align"] == base["align"] and "simplex" not in population
+    other_shape = statics(dataclasses.replace(QUICK, shape=dataclasses.replace(QUICK.shape, iters=41)))
+    assert other_shape["align"] == base["align"] and other_shape["simplex"] != base["simplex"]
+    other_align = statics(dataclasses.replace(QUICK, align=dataclasses.replace(QUICK_ALIGN, iters=41)))
+    assert other_align["simplex"] == base["simplex"] and other_align["align"] != base["align"]
+    more_depths = statics(dataclasses.replace(QUICK, depth=DepthSearchConfig(depth_steps=31)))
+    assert more_depths["evaluate"]["batch"] == 31 and more_depths["align"] == base["align"]
+
+
+# ---------------------------------------------------------------------------
+# Whole calibrations (few iterations on a small frame; compiled once for the module)
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def quick():
     seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
     obs = jm.observation_from_class_map(seq.class_maps[0])
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
-        shape, (a, t), report = calibrate(obs, camera=seq.camera, model=jm.default_model(),
-                                          config=dataclasses.replace(QUICK, **options))
-    assert jm.within_limits(a[None]).all() and np.isfinite(t).all()
-    trunk = report["trunk_angles_deg"]
-    assert set(trunk) == {"vl5_torsion", "vl5_roll", "vl5_tilt"}
-    np.testing.assert_allclose([trunk[n] for n in ("vl5_torsion", "vl5_roll", "vl5_tilt")],
-                               np.degrees(a[:3]), atol=1e-4)
-    leaning = any("upright bound" in str(w.message) for w in caught)
-    if "upright_trunk_deg" in options:
-        u = options["upright_trunk_deg"]
-        assert max(abs(v) for v in trunk.values()) <= u + 1e-3
-        assert leaning == (max(abs(v) for v in trunk.values()) >= u - 0.5)
-    else:
-        assert not leaning
+        warnings.simplefilter("always", RuntimeWarning)  # few iterations: a high residual
+        result = calibrate(obs, camera=seq.camera, model=jm.default_model(), config=QUICK)
+    return seq, obs, result, caught
+
+
+def _program_cache_sizes():
+    from jaxmocap.calibrate import align_program, population_shape_program, simplex_shape_program
+    from jaxmocap.costs import _evaluate_program
+
+    return {f.__name__: f._cache_size() for f in (_evaluate_program, align_program, simplex_shape_program,
+                                                  population_shape_program)}
+
+
+def test_quick_calibration_finds_the_depth_and_reports(quick):
+    # a smoke test of the whole calibration with few iterations on a small frame; its
+    # accuracy is measured by the slow tests below and experiments/calibration.py
+    seq, _, (shape, (a, t), report), caught = quick
+    assert shape.shape == (8, 3) and a.shape == (20,) and t.shape == (3,)
+    assert jm.within_limits(a[None]).all()
     np.testing.assert_allclose(shape[2:5], shape[5:8])
-    assert float(size_scale(shape, options.get("size_prior", "all"))) == pytest.approx(1.0, rel=1e-4)
+    assert float(size_scale(shape)) == pytest.approx(1.0, rel=1e-5)
+    assert not np.allclose(shape, 1.0)  # the shape was searched
+    depth = float(seq.translation[0, 2])
+    assert abs(report["depth_mm"] - depth) < 0.10 * depth  # searched over 0.8-3 m
+    assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
+    assert report["residual_after_pose"] <= report["residual_after_translation"] + 1e-6
+    assert report["joints_outside_frame"] == []
+    np.testing.assert_allclose(report["shape"], shape)
     border = parts_at_frame_border(seq.class_maps[0])
     assert report["parts_at_frame_border"] == border
     assert any("reaches the frame's edge" in str(w.message) for w in caught) == bool(border)
-    assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
-    assert report["gradient_refined"] in ((False,) if "gradient" not in options else (False, True))
+    assert any("residual F" in str(w.message) for w in caught) == (report["residual_final"] > QUICK.warn_residual)
+    assert set(report) == {"head_centroid_px", "depth_mm", "coarse_depth_mm", "residual_after_translation",
+                           "residual_after_pose", "residual_final", "shape", "joints_outside_frame",
+                           "parts_at_frame_border", "trunk_angles_deg"}
 
 
-def test_trunk_model_only_lengthens_the_trunk():
-    from jaxmocap.calibrate import trunk_model
-
+def test_one_compiled_program_per_distinct_program(quick):
+    # a second jit of the same program in one process is read back from the persistent
+    # compilation cache, which aborted the process (jaxlib 0.10.2, CPU): each step's
+    # program is one module-level jit keyed by what it reads, so the same settings, or
+    # settings that differ only where no program's key does, compile nothing new
+    seq, obs, (shape, (a, t), report), _ = quick
+    sizes = _program_cache_sizes()
+    assert sizes["_evaluate_program"] >= 1 and sizes["align_program"] >= 1 and sizes["simplex_shape_program"] >= 1
     model = jm.default_model()
-    assert trunk_model(model, None) is model and trunk_model(model, 320.0) is model  # its own length
-    long = trunk_model(model, 550.0)
-    assert trunk_model(model, 550.0) is long  # cached: the calibration compiles once per length
-    assert long.segment_trimesh(0).bounds[0, 1] == pytest.approx(-550.0, abs=1e-3)
-    assert model.segment_trimesh(0).bounds[0, 1] == pytest.approx(-320.0, abs=1e-3)
-    np.testing.assert_allclose(long.segment_trimesh(0).bounds[1], model.segment_trimesh(0).bounds[1], atol=1e-3)
-    for s in range(1, 8):  # every other segment, and so the joints, unchanged
-        np.testing.assert_array_equal(long.segment_trimesh(s).vertices, model.segment_trimesh(s).vertices)
-    assert long.proportions.joint_offsets_mm().tolist() == model.proportions.joint_offsets_mm().tolist()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        shape2, (a2, t2), report2 = calibrate(obs, camera=seq.camera, model=model, config=QUICK)
+        assert _program_cache_sizes() == sizes
+        np.testing.assert_array_equal(shape2, shape)  # and the same result
+        np.testing.assert_array_equal(a2, a)
+        assert report2 == report
+        for other in (dataclasses.replace(QUICK, depth=DepthSearchConfig(1000.0, 2600.0, QUICK.depth.depth_steps)),
+                      dataclasses.replace(QUICK, start_pose="cactus", warn_residual=0.5),
+                      dataclasses.replace(QUICK, shape=None)):
+            calibrate(obs, camera=seq.camera, model=model, config=other)
+            assert _program_cache_sizes() == sizes, other
+        # another subject's frame (same camera) with a known shape: the same programs
+        seq2 = make_sequence("raising_arms", seed=6, n_frames=1, width=80, height=60, distance_mm=1500.0)
+        calibrate(jm.observation_from_class_map(seq2.class_maps[0]), camera=seq2.camera, model=model,
+                  shape=np.full((8, 3), 0.97), config=QUICK)
+    assert _program_cache_sizes() == sizes
 
 
 def test_known_shape_skips_the_shape_search():
     seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1500.0)
     obs = jm.observation_from_class_map(seq.class_maps[0])
     known = np.full((8, 3), 0.97)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        shape, _, report = calibrate(obs, camera=seq.camera, model=jm.default_model(), shape=known, config=QUICK)
-    np.testing.assert_allclose(shape, known)
-    assert report["residual_final"] == report["residual_after_pose"]
+    for shape, config in ((known, QUICK), (None, dataclasses.replace(QUICK, shape=None))):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            out, _, report = calibrate(obs, camera=seq.camera, model=jm.default_model(), shape=shape, config=config)
+        np.testing.assert_allclose(out, known if shape is not None else np.ones((8, 3)))
+        assert report["residual_final"] == report["residual_after_pose"]
+        # the lengths were not searched: nothing to warn about the frame's edges
+        assert not any("frame's edge" in str(w.message) or "outside the first frame" in str(w.message) for w in caught)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("options", [
+    dict(trunk_below_vl5_mm=550.0),
+    dict(align=dataclasses.replace(QUICK_ALIGN, upright_trunk_deg=3.0)),
+    dict(shape=PopulationShapeSearch(population=CrossEntropyConfig(population=32, elite=4, generations=5))),
+    dict(shape=PopulationShapeSearch(population=CrossEntropyConfig(population=32, elite=4, generations=5),
+                                     planar_arms_weight=1.0),
+         start_pose="cactus", align=dataclasses.replace(QUICK_ALIGN, upright_trunk_deg=3.0)),
+])
+def test_calibration_options_run_and_keep_the_contract(options):
+    seq = make_sequence("raising_arms", seed=5, n_frames=1, width=80, height=60, distance_mm=1700.0)
+    obs = jm.observation_from_class_map(seq.class_maps[0])
+    config = dataclasses.replace(QUICK, **options)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        shape, (a, t), report = calibrate(obs, camera=seq.camera, model=jm.default_model(), config=config)
+    assert jm.within_limits(a[None]).all() and np.isfinite(t).all()
+    trunk = report["trunk_angles_deg"]
+    assert set(trunk) == {"vl5_torsion", "vl5_roll", "vl5_tilt"}
+    np.testing.assert_allclose([trunk[n] for n in ("vl5_torsion", "vl5_roll", "vl5_tilt")],
+                               np.degrees(a[:3]), atol=1e-4)
+    leaning = any("upright bound" in str(w.message) for w in caught)
+    u = config.align.upright_trunk_deg
+    if u is not None:
+        assert max(abs(v) for v in trunk.values()) <= u + 1e-3
+        assert leaning == (max(abs(v) for v in trunk.values()) >= u - 0.5)
+    else:
+        assert not leaning
+    np.testing.assert_allclose(shape[2:5], shape[5:8])
+    assert float(size_scale(shape)) == pytest.approx(1.0, rel=1e-4)
+    border = parts_at_frame_border(seq.class_maps[0])
+    assert report["parts_at_frame_border"] == border
+    assert any("reaches the frame's edge" in str(w.message) for w in caught) == bool(border)
+    assert report["residual_final"] <= report["residual_after_translation"] + 1e-6
 
 
 # ---------------------------------------------------------------------------
@@ -490,37 +623,6 @@ def test_calibration_meets_the_issue_tolerances(calibrated):
 
 
 # ---------------------------------------------------------------------------
-# The model's own label maps at the subject's proportions (no model mismatch), with the
-# gradient refinement: what is left is the search and the size prior (slow: ~5 minutes)
-# ---------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def calibrated_model_rendered():
-    return _run_cases("model", CalibrationConfig(gradient=_experiment().GRADIENT_SETTINGS))
-
-
-@pytest.mark.slow
-def test_model_rendered_subjects_calibrate_to_their_proportions(calibrated_model_rendered):
-    rows = calibrated_model_rendered
-    for r in rows:  # the observation is the model's own rendering: the truth fits exactly
-        assert r["F_true_pose_subject_shape"] < 1e-6, r
-    # measured (README, Calibration): proportions 1.8 % mean, 4.8 % at most, over these 9;
-    # without the gradient refinement 4.6 % and 16 %
-    prop = np.abs([list(r["proportion_err_pct"].values()) for r in rows])
-    assert prop.mean() <= 2.5 and prop.max() <= 6.0, prop.round(1)
-    assert sum(r["gradient_refined"] for r in rows) >= 7
-    # the absolute size is the prior's: the depth error is about the one the prior implies
-    # (measured: 2.2 % apart on average, 5.1 % at most)
-    gap = np.array([r["depth_err_pct"] - r["size_prior_depth_err_pct"] for r in rows])
-    assert np.abs(gap).mean() <= 3.0, gap.round(1)
-    # elbows and wrists relative to the shoulders, the size prior's scale removed:
-    # measured median 21.8 mm (8-39 mm)
-    arms = np.array([r["arm_err_scale_free_mm"] for r in rows])
-    assert np.median(arms) <= 30.0, arms.round(0)
-
-
-# ---------------------------------------------------------------------------
 # A calibration pose: the subject stands with upper arms sideways and forearms up
 # ("cactus"), so the elbow's place along the arm shows in the silhouette (slow: ~3 min)
 # ---------------------------------------------------------------------------
@@ -544,83 +646,13 @@ def test_cactus_first_pose_places_the_elbows_and_wrists(calibrated):
         assert r["joints_outside_frame"] == [] and r["residual"] <= r["F_true_pose_default_shape"], r
 
 
-@pytest.mark.slow
-def test_model_rendered_cactus_with_the_planar_prior_calibrates_as_measured():
-    # the model's own label maps in the cactus pose, the gradient refinement with the
-    # fronto-parallel prior on the arms (slow: ~7 minutes, mostly compilation)
-    config = CalibrationConfig(gradient=_experiment().GRADIENT_SETTINGS, planar_arms_weight=1.0)
-    rows = _run_cases("model", config, first_pose="cactus")
-    # measured over these 9 with the fingertips in view (2026-12-17): lengths 4.5 % mean,
-    # proportions 3.0 %, elbows and wrists 25.0 mm mean, 7 of 9 within 30 mm; before, with
-    # the raised hands cut off at 1 m: 3.1 %, 1.7 %, 19.6 mm, 9 of 9 (the search is that
-    # sensitive to the frame: README, Calibration)
-    lengths = np.abs([list(r["length_err_pct"].values()) for r in rows])
-    prop = np.abs([list(r["proportion_err_pct"].values()) for r in rows])
-    arms = np.array([r["arm_err_rel_shoulders_mm"] for r in rows])
-    assert lengths.mean() <= 5.0 and prop.mean() <= 3.5, (lengths.round(1), prop.round(1))
-    # subjects 0 and 2, whose sizes alone imply -0.1 and -3.4 %: measured 5 of their 6
-    # depths within 5 % (subject 2 at 1.5 m: 5.3 %), the largest 5.3 %
-    near_prior = [r for r in rows if abs(r["size_prior_depth_err_pct"]) <= 5.0]
-    depth = np.abs([r["depth_err_pct"] for r in near_prior])
-    assert len(near_prior) == 6 and sum(depth <= 5.0) >= 5 and depth.max() <= 6.0, depth.round(1)
-    assert arms.mean() <= 27.0 and sum(arms <= 30.0) >= 7, arms.round(0)
-    # subject 0, whose overall size is the prior's: the issue's tolerances hold at 1 and
-    # 1.5 m (measured: lengths 2.8 % at most, arms 11-21 mm, depth within 2.9 %), not at
-    # 2 m (a segment 16.9 % off, arms 39.7 mm; before the re-framing they held there too)
-    for r in rows:
-        if r["subject_seed"] == 0 and r["distance_mm"] < 2000.0:
-            assert max(abs(v) for v in r["length_err_pct"].values()) <= 5.0, r["length_err_pct"]
-            assert r["arm_err_rel_shoulders_mm"] <= 30.0 and abs(r["depth_err_pct"]) <= 5.0, r
-
-
 # ---------------------------------------------------------------------------
-# The avatar's frames of subjects scaled to the size prior's overall size (their
-# proportions still +-15 % per segment): the depth/size ambiguity taken away, the model
-# mismatch left.  Cactus pose, gradient refinement with the planar prior, a trunk
-# reaching 550 mm below vl5 in the calibration (slow: ~6 minutes, mostly compilation)
-# ---------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def calibrated_prior_size():
-    config = CalibrationConfig(gradient=_experiment().GRADIENT_SETTINGS, planar_arms_weight=1.0,
-                               trunk_below_vl5_mm=550.0)
-    return _run_cases("ideal", config, first_pose="cactus", prior_size=True)
-
-
-@pytest.mark.slow
-def test_prior_size_subjects_on_the_avatar_calibrate_as_measured(calibrated_prior_size):
-    rows = calibrated_prior_size
-    assert all(abs(r["size_prior_depth_err_pct"]) < 1e-6 for r in rows)
-    lengths = np.abs([list(r["length_err_pct"].values()) for r in rows])
-    arms = np.array([r["arm_err_rel_shoulders_mm"] for r in rows])
-    depth = np.abs([r["depth_err_pct"] for r in rows])
-    # measured over these 9 (README, Calibration): lengths 3.9 % mean, the upper arms and
-    # forearms 3.4 %, elbows and wrists 23.6 mm mean with 6 of 9 within 30 mm, depth
-    # within 5 % for 4 of 9 (subject 2 placed 6-19 % too far, subject 1 4-8 % too near)
-    assert lengths.mean() <= 4.8 and lengths[:, :4].mean() <= 4.2, lengths.round(1)
-    assert arms.mean() <= 27.0 and sum(arms <= 30.0) >= 5, arms.round(0)
-    assert sum(depth <= 5.0) >= 3, depth.round(1)
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="on the avatar's frames (another renderer, whose surfaces the model "
-                                       "does not take: F is least away from the subject's shape) single segments "
-                                       "stay 7-16 % off (the forearms, the shoulders) and the depth 6-19 % for some "
-                                       "subjects even where their overall size is the prior's")
-def test_prior_size_subjects_on_the_avatar_meet_the_issue_tolerances(calibrated_prior_size):
-    for r in calibrated_prior_size:
-        assert max(abs(v) for v in r["length_err_pct"].values()) <= 5.0, r["length_err_pct"]
-        assert r["arm_err_rel_shoulders_mm"] <= 30.0 and abs(r["depth_err_pct"]) <= 5.0, r
-
-
-# ---------------------------------------------------------------------------
-# The population search (CalibrationConfig(shape_search="population")): synthetic
+# The population search (CalibrationConfig(shape=PopulationShapeSearch(...))): synthetic
 # subjects of known shape, the model's own label maps at the subject's proportions (F is
 # 0 at the truth), of the prior's overall size, in the cactus pose (slow: ~3 minutes)
 # ---------------------------------------------------------------------------
 
-POPULATION = CalibrationConfig(shape_search="population", planar_arms_weight=1.0)
+POPULATION = CalibrationConfig(shape=PopulationShapeSearch(planar_arms_weight=1.0))
 
 
 def _within_the_issue_tolerances(r):
@@ -644,3 +676,47 @@ def test_population_search_calibrates_known_shapes_within_the_issue_tolerances()
     assert lengths.mean() <= 2.0, lengths.round(1)
     # it fits the frame far better than the simplex steps did (their F ended at 0.11-0.36)
     assert max(r["residual"] for r in rows) <= 0.05, [round(r["residual"], 3) for r in rows]
+
+
+# ---------------------------------------------------------------------------
+# The setting for a subject in the cactus pose: the population search with the planar
+# prior and a trunk reaching 550 mm below vl5, on the avatar's frames of subjects scaled
+# to the size prior's overall size (their proportions still +-15 % per segment): the
+# depth/size ambiguity taken away, the model mismatch left (slow: ~3 minutes)
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def calibrated_prior_size():
+    config = dataclasses.replace(POPULATION, trunk_below_vl5_mm=550.0)
+    return _run_cases("ideal", config, first_pose="cactus", prior_size=True)
+
+
+@pytest.mark.slow
+def test_prior_size_subjects_on_the_avatar_calibrate_as_measured(calibrated_prior_size):
+    rows = calibrated_prior_size
+    assert all(abs(r["size_prior_depth_err_pct"]) < 1e-6 for r in rows)
+    lengths = np.abs([list(r["length_err_pct"].values()) for r in rows])
+    arms = np.array([r["arm_err_rel_shoulders_mm"] for r in rows])
+    depth = np.abs([r["depth_err_pct"] for r in rows])
+    # measured over these 9 (when the calibration became a package): lengths 5.2 % mean (the forearms 7.0 %, the
+    # trunk 9.7 %), elbows and wrists 28.5 mm mean with 6 of 9 within 30 mm, the depth
+    # within 5 % for 7 of 9; over the README's 6 x 5: 6.0 %, 28.0 mm, 25 of 30 depths
+    assert lengths.mean() <= 6.0, lengths.round(1)
+    assert arms.mean() <= 32.0 and sum(arms <= 30.0) >= 5, arms.round(0)
+    assert sum(depth <= 5.0) >= 6, depth.round(1)
+    # on another renderer's frames F's least value is not at the subject's shape: the
+    # search ends below the truth's F (README: in all 30)
+    for r in rows:
+        assert r["residual"] < r["F_true_pose_subject_shape"], r
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="on the avatar's frames (another renderer, whose surfaces the model "
+                                       "does not take: F is least away from the subject's shape) single segments "
+                                       "stay 8-22 % off (the forearms, the trunk) and some depths 5-8 % even where "
+                                       "the subjects' overall size is the prior's")
+def test_prior_size_subjects_on_the_avatar_meet_the_issue_tolerances(calibrated_prior_size):
+    for r in calibrated_prior_size:
+        assert _within_the_issue_tolerances(r), (r["length_err_pct"], r["arm_err_rel_shoulders_mm"],
+                                                 r["depth_err_pct"])

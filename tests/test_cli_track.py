@@ -2,19 +2,24 @@
 
 The end-to-end runs track a 4-frame synthetic sequence with few iterations; the
 module-scoped ``run`` tracks it once (with --out and --stream) and most tests read its
-outputs.  The bad-input and plumbing tests replace the tracker by ``fake_track``
-(no JAX registration) where what they check is the command's handling, not tracking.
+outputs.  The bad-input and plumbing tests replace the trackers by ``fake_tracker``
+(a :class:`FakeTracker` returned by the patched factory ``jaxmocap.track.make_tracker``:
+no JAX registration; the front end and everything after the tracker stay real) where
+what they check is the command's handling, not tracking.
 """
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import json
 import os
 import socket
+import sys
 import threading
 import time
 import warnings
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -28,11 +33,18 @@ with warnings.catch_warnings():
 import jaxmocap as jm
 from jaxmocap import cli
 from jaxmocap.body import ANGLE_INDEX, ANGLE_NAMES, JOINT_NAMES
+from jaxmocap.calibrate import CalibrationConfig
+from jaxmocap.camera import working_camera
 from jaxmocap.commands import _options
 from jaxmocap.commands import track as track_cmd
-from jaxmocap.io import R_BVH_CAM, BapClient, read_bap
+from jaxmocap.filter import ParticleFilterConfig
+from jaxmocap.frontend.config import BackgroundMethod, FrontendConfig, Unmatched
+from jaxmocap.io import OUTPUT_FILES, R_BVH_CAM, BapClient, read_bap, sinks, sources
 from jaxmocap.io.overlay import joints_of
+from jaxmocap.io.trackfile import csv_header
+from jaxmocap.render.config import RenderConfig
 from jaxmocap.synth import make_sequence
+from jaxmocap.trackers import FrameEstimate
 
 FEW = ["--region-iters", "10", "--edge-iters", "5"]
 T = 4
@@ -117,7 +129,7 @@ def run(seq_path, tmp_path_factory):
 
 def test_track_writes_every_output(run):
     assert run["rc"] == 0, run["stderr"]
-    for name in track_cmd.OUTPUT_FILES:
+    for name in OUTPUT_FILES:
         assert (run["out"] / name).is_file(), name
     assert not list(run["out"].glob("*.part*"))
     assert f"tracked {T} frames" in run["stdout"] and "wrote" in run["stdout"]
@@ -146,7 +158,7 @@ def test_json_and_csv_hold_every_frame(run):
     assert np.abs(joints_of(a, t, model=jm.default_model(), shape=np.asarray(d["shape"])) - j).max() < 0.5
     rows = (run["out"] / "track.csv").read_text().strip().split("\n")
     header = rows[0].split(",")
-    assert header == track_cmd.csv_header() and len(header) == 2 + 20 + 3 + 27 + 3
+    assert header == csv_header() and len(header) == 2 + 20 + 3 + 27 + 3
     vals = np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
     assert vals.shape == (T, len(header))
     assert np.allclose(vals[:, 2:22], np.degrees(a), atol=1e-3)
@@ -187,22 +199,72 @@ def test_stream_client_received_every_frame(run):
     assert "streaming BAPs on 127.0.0.1" in run["stderr"]
 
 
-def test_live_frame_by_frame_tracking_gives_the_poses_of_one_track_call(run, seq):
-    """A camera is tracked frame by frame (one track() call per frame, FrameTracker); files by
-    one track() call: the poses are the same."""
+def _poses(d):
+    a = np.radians([[f["angles_deg"][n] for n in ANGLE_NAMES] for f in d["frames"]])
+    return a, np.array([f["translation_mm"] for f in d["frames"]])
+
+
+def test_the_command_gives_the_poses_of_one_track_call(run, seq):
+    """The command pushes each frame through a Session; jaxmocap.track() on the same frames
+    with the same settings gives the same poses."""
     cfg = _options.config_from_dict(_json(run))
     assert cfg.registration.region_iters == 10
-    ft = track_cmd.FrameTracker(seq.camera, seq.background, cfg, initial_pose=(seq.angles[0], seq.translation[0]))
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a high calibration residual with so few iterations
-        for i, f in enumerate(seq.frames):
-            ft.step(track_cmd.Frame(i, i / seq.fps, f))
-    tr = ft.track()
+        warnings.simplefilter("ignore", RuntimeWarning)  # a high residual with so few iterations
+        tr = jm.track(seq.frames, camera=seq.camera, background=seq.background, config=cfg,
+                      initial_pose=(seq.angles[0], seq.translation[0]))
     d = _json(run)
-    a = np.radians([[f["angles_deg"][n] for n in ANGLE_NAMES] for f in d["frames"]])
-    t = np.array([f["translation_mm"] for f in d["frames"]])
+    a, t = _poses(d)
     assert np.abs(tr.angles - a).max() < 1e-5 and np.abs(tr.translation - t).max() < 1e-2
     assert np.allclose(tr.shape, d["shape"], atol=1e-6)
+
+
+# few particles and no local optimisation (whose simplices would add half a minute of compilation)
+PF_CONFIG = {"region_iters": 10, "edge_iters": 5,
+             "particle_filter": {"n_particles": 24, "seed": 3, "local_optimisation": False}}
+
+
+def test_particle_filter_runs_live_and_gives_the_poses_of_track(seq, seq_path, tmp_path, monkeypatch):
+    """The particle filter keeps state between frames: a live camera run with it gives the
+    poses jaxmocap.track() gives for the frames the run took; its track.json is a --config."""
+    cfg_path = _text(tmp_path / "pf.json", json.dumps(PF_CONFIG))
+    cfg = _options.load_config_file(cfg_path)
+    assert cfg.particle_filter.n_particles == 24 and cfg.registration.edge_iters == 5
+    frames = np.concatenate([seq.background[:N_BG], seq.frames])
+    camera = sources.SourceOptions().camera_for(seq.camera.width, seq.camera.height)  # a camera's default
+    start = (seq.angles[0], seq.translation[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        # compile the filter's program first, so that the live run takes the frames as they come
+        jm.track(frames[N_BG:N_BG + 1], camera=camera, background=frames[:N_BG], config=cfg, initial_pose=start)
+    monkeypatch.setattr(sources, "_open_camera", lambda i: FakeCapture(frames, fps=2.0))  # slower than the tracker
+    out = tmp_path / "live"
+    rc, _, err = main(["track", "--camera", 0, "--background", N_BG, "--delay", 0, "--max-frames", T,
+                       "--initial-pose", seq_path, "--config", cfg_path, "--out", out, "--no-progress"])
+    assert rc == 0, err
+    d = _json(dict(out=out))
+    idx = np.array([f["frame"] for f in d["frames"]])
+    assert d["status"] == "complete" and len(idx) == T and idx[0] >= N_BG
+    assert d["config"]["particle_filter"]["n_particles"] == 24
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ref = jm.track(frames[np.minimum(idx, len(frames) - 1)], camera=camera, background=frames[:N_BG],
+                       config=cfg, initial_pose=start)
+    a, t = _poses(d)
+    assert np.abs(ref.angles - a).max() < 1e-5 and np.abs(ref.translation - t).max() < 1e-2
+    # the track.json holds the settings the run used, and reads back as --config
+    assert _options.load_config_file(out / "track.json") == cfg
+
+
+def test_a_track_json_of_the_particle_filter_is_a_config(seq_path, tmp_path, fake_tracker):
+    fake = fake_tracker()
+    cfg_path = _text(tmp_path / "pf.json", json.dumps(PF_CONFIG))
+    assert main(["track", seq_path, "--config", cfg_path, "--out", tmp_path / "a", "--max-frames", 2])[0] == 0
+    rc, _, err = main(["track", seq_path, "--config", tmp_path / "a" / "track.json", "--out", tmp_path / "b",
+                       "--max-frames", 2])
+    assert rc == 0, err
+    assert fake.configs[1] == fake.configs[0] == _options.load_config_file(cfg_path)
+    assert fake.configs[1].particle_filter == ParticleFilterConfig(n_particles=24, seed=3, local_optimisation=False)
 
 
 def test_eval_of_the_written_track(run, seq, seq_path, tmp_path):
@@ -235,14 +297,15 @@ def test_eval_tracks_the_sequence_without_a_track(seq_path, run):
     assert "tracked now" in out and "3-D error" in out and "l_wrist" in out and "2 frames" in out
 
 
-def test_eval_passes_every_tracker_option_on(seq_path, tmp_path, fake_track):
-    fake = fake_track()
+def test_eval_passes_every_tracker_option_on(seq_path, tmp_path, fake_tracker):
+    fake = fake_tracker()
     rc, _, err = main(["eval", seq_path, "--max-frames", "2", "--no-progress", "--out", tmp_path / "o",
                        "--first-pose", "cactus", "--region-iters", "7", "--working-size", "80x60"])
     assert rc == 0, err
     cfg = fake.configs[0]
     assert cfg.calibration.start_pose == "cactus" and cfg.registration.region_iters == 7
     assert cfg.working_size == (80, 60)
+    assert json.loads((tmp_path / "o" / "track.json").read_text())["n_frames"] == 2
 
 
 @pytest.mark.slow
@@ -258,8 +321,8 @@ def test_track_calibrates_on_the_first_frame(seq_path, tmp_path):
     assert np.asarray(d["shape"]).shape == (8, 3) and not np.allclose(d["shape"], 1.0)
 
 
-def test_initial_pose_from_a_track_json_or_a_sequence(run, seq, seq_path, tmp_path, fake_track):
-    fake = fake_track()
+def test_initial_pose_from_a_track_json_or_a_sequence(run, seq, seq_path, tmp_path, fake_tracker):
+    fake = fake_tracker()
     assert main(["track", seq_path, "--out", tmp_path / "a", "--initial-pose", run["out"] / "track.json"])[0] == 0
     (a, t), shape = fake.starts[0]
     d = _json(run)
@@ -272,55 +335,63 @@ def test_initial_pose_from_a_track_json_or_a_sequence(run, seq, seq_path, tmp_pa
     assert fake.starts[2] == (None, None)  # calibrate
 
 
+def _round_trip(cfg):
+    return _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(cfg))))
+
+
 def test_config_file_and_track_json_as_config(run, tmp_path):
     cfg = _options.load_config_file(run["out"] / "track.json")
     assert (cfg.registration.region_iters, cfg.registration.edge_iters) == (10, 5)
     p = tmp_path / "c.json"
     p.write_text(json.dumps({"region_iters": 7, "working_size": "80x60", "gradient": {"max_steps": 3},
-                             "mistrack": {"lost_mm": 50},
-                             "calibration": {"depth_max_mm": 2500, "gradient": {"max_steps": 4}}}))
-    ns = track_cmd.register(argparse.ArgumentParser().add_subparsers()).parse_args(
-        ["x.npz", "--config", str(p), "--edge-iters", "3"])
-    cfg = _options.tracker_config(ns)
+                             "mistrack": {"lost_mm": 50}, "calibration": {"start_pose": "cactus"},
+                             "frontend": {"background_method": "mog2"}}))
+    parse = track_cmd.register(argparse.ArgumentParser().add_subparsers()).parse_args
+    cfg = _options.tracker_config(parse(["x.npz", "--config", str(p), "--edge-iters", "3"]))
     assert cfg.registration.region_iters == 7 and cfg.registration.edge_iters == 3
     assert cfg.working_size == (80, 60) and cfg.registration.gradient.max_steps == 3 and cfg.mistrack.lost_mm == 50
-    assert cfg.calibration.depth_max_mm == 2500.0 and cfg.calibration.gradient.max_steps == 4
-    with pytest.raises(ValueError, match="calibration"):
-        _options.config_from_dict({"calibration": {"depth_steps": "many"}})
+    assert cfg.calibration.start_pose == "cactus" and cfg.frontend.background_method is BackgroundMethod.MOG2
+    assert _round_trip(cfg) == cfg
+    # the flat registration fields and the registration object are one place
+    with pytest.raises(ValueError, match="region_iters given both at the top level and under registration"):
+        _options.config_from_dict({"region_iters": 3, "registration": {"region_iters": 4}})
     with pytest.raises(ValueError, match="calibration"):
         _options.config_from_dict({"calibration": {"no_such_setting": 1}})
-    assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(cfg)))) == cfg
+    with pytest.raises(ValueError, match="particle_filter.n_particles"):
+        _options.config_from_dict({"particle_filter": {"n_particles": "many"}})
+    with pytest.raises(ValueError, match="working_size"):
+        _options.config_from_dict({"working_size": [8, 6]})
+    with pytest.raises(ValueError, match="time_budget_ms must be positive"):
+        _options.config_from_dict({"time_budget_ms": -3})
     # the first frame's pose: --first-pose overrides the file's; a dict pose round-trips through JSON
-    parse = track_cmd.register(argparse.ArgumentParser().add_subparsers()).parse_args
-    assert cfg.calibration.start_pose == "hanging"
-    ns = parse(["x.npz", "--config", str(p), "--first-pose", "cactus"])
+    ns = parse(["x.npz", "--config", str(p), "--first-pose", "hanging"])
     cfg = _options.tracker_config(ns)
-    assert cfg.calibration.start_pose == "cactus" and cfg.calibration.depth_max_mm == 2500.0
+    assert cfg.calibration.start_pose == "hanging" and cfg.registration.region_iters == 7
     bent = _options.config_from_dict({"calibration": {"start_pose": {"elbow_flexion": -60, "shoulder_abduct": 30}}})
     assert bent.calibration.start_pose == (("elbow_flexion", -60.0), ("shoulder_abduct", 30.0))
-    assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(bent)))) == bent
+    assert _round_trip(bent) == bent
     with pytest.raises(ValueError, match="outside its Table 2-1 range"):
         _options.config_from_dict({"calibration": {"start_pose": {"elbow_flexion": 60}}})
     with pytest.raises(SystemExit):
         parse(["x.npz", "--first-pose", "tpose"])
-    # the population shape step and its settings, from a file and back
-    pop = _options.config_from_dict({"calibration": {"shape_search": "population",
-                                                     "population": {"population": 128, "restart_std_factors": [1, 0.5]}}})
-    assert pop.calibration.shape_search == "population" and pop.calibration.population.population == 128
-    assert pop.calibration.population.restart_std_factors == (1.0, 0.5)
-    assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(pop)))) == pop
-    for bad in ({"shape_search": "cma"}, {"population": {"elite": 0}}, {"population": {"no_such_setting": 1}},
-                {"population": 5}):
-        with pytest.raises(ValueError, match="calibration"):
-            _options.config_from_dict({"calibration": bad})
-    # the calibration's longer trunk and upright bound, from a file and back
-    for name, value in (("trunk_below_vl5_mm", 550), ("upright_trunk_deg", 10)):
-        cfg = _options.config_from_dict({"calibration": {name: value}})
-        assert getattr(cfg.calibration, name) == float(value)
-        assert _options.config_from_dict(json.loads(json.dumps(_options.config_to_dict(cfg)))) == cfg
-        for bad in (str(value), -1, 0):
-            with pytest.raises(ValueError, match=name):
-                _options.config_from_dict({"calibration": {name: bad}})
+
+
+def test_non_default_configs_round_trip_through_json():
+    base = jm.TrackerConfig()
+    pf = ParticleFilterConfig(n_particles=30, sigma_F=0.05, diffusion_std=tuple(0.5 * np.asarray(
+        ParticleFilterConfig().diffusion_std)), deterministic_resampling=False, seed=7)
+    configs = [
+        dataclasses.replace(base, particle_filter=pf, working_size=None, time_budget_ms=12.5),
+        dataclasses.replace(base, registration=jm.RegistrationConfig(region_iters=7, gradient=jm.GradientConfig(
+            max_steps=3), kinematic_jumps=True), calibrate=False,
+            calibration=dataclasses.replace(CalibrationConfig(), start_pose=(("elbow_flexion", -60.0),))),
+        dataclasses.replace(base, frontend=FrontendConfig(background_method=BackgroundMethod.RGB_DIFFERENCE,
+                                                          skin_box=(0.5, 0.6), unmatched=Unmatched.BACKGROUND,
+                                                          track_head=False),
+                            render=RenderConfig(sigma=0.5, chunk_size=8), mistrack=jm.MistrackCriteria(lost_mm=50)),
+    ]
+    for cfg in configs:
+        assert cfg != base and _round_trip(cfg) == cfg
 
 
 # ---------------------------------------------------------------------------
@@ -345,62 +416,81 @@ def test_video_file_with_background_frames_at_the_start(seq, seq_path, tmp_path,
     assert np.median(np.linalg.norm(got - ref, axis=-1)) < 60
 
 
-class FakeTrack:
-    """Stands in for jaxmocap.track.track, batch or one frame per call: each frame the previous
-    pose with the left arm raised a little.  At frame number (over all calls) ``fail_at`` it
-    raises like track() does (TrackingError with the partial track, from the cause), at
-    ``interrupt_at`` as on Ctrl-C; ``sleep_s`` per frame makes it slow."""
+def _write_images(folder, frames, ext=".png"):
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, f in enumerate(frames):
+        assert cv2.imwrite(str(folder / f"frame{k + 1}{ext}"), f)
+    return folder
+
+
+def test_image_folder_tracks_like_the_sequence_file(seq, seq_path, tmp_path, run):
+    """PNG frames are lossless: the poses of the .npz run; named frame1..frame10, they are
+    read in natural order (frame10 last), at --fps."""
+    folder = _write_images(tmp_path / "img", np.concatenate([seq.background[:N_BG], seq.frames]))
+    (folder / "notes.txt").write_text("not an image")
+    out = tmp_path / "out"
+    rc, _, err = main(["track", folder, "--background", N_BG, "--fps", 10, "--out", out, "--no-progress",
+                       "--initial-pose", seq_path, *FEW])
+    assert rc == 0, err
+    d = _json(dict(out=out))
+    assert [f["frame"] for f in d["frames"]] == list(range(N_BG, N_BG + T))
+    assert [f["time_s"] for f in d["frames"]] == pytest.approx(np.arange(N_BG, N_BG + T) / 10)
+    assert d["camera"] == seq.camera.to_dict() and d["input"] == str(folder)
+    assert read_bap(out / "track.bap").fps == 10 and _read_video(out / "overlay.mp4") == T
+    (a, t), (a0, t0) = _poses(d), _poses(_json(run))
+    assert np.abs(a - a0).max() < 1e-5 and np.abs(t - t0).max() < 1e-2
+
+
+class FakeState(NamedTuple):
+    angles: np.ndarray
+    translation: np.ndarray
+    shape: np.ndarray
+    calibration: dict | None
+
+
+class FakeTracker:
+    """Stands in for the trackers (returned by the patched jaxmocap.track.make_tracker): each
+    frame the previous pose with the left arm raised a little.  At step number (over all
+    runs) ``fail_at`` it raises ValueError("corrupt frame"), at ``interrupt_at``
+    KeyboardInterrupt as on Ctrl-C; ``sleep_s`` per frame makes it slow.  Records each run's
+    config and start ((initial_pose, shape))."""
 
     def __init__(self, fail_at=None, interrupt_at=None, sleep_s=0.0):
         self.calls, self.fail_at, self.interrupt_at, self.sleep_s = 0, fail_at, interrupt_at, sleep_s
         self.starts, self.configs = [], []
 
-    def __call__(self, frames, *, camera, background=None, config=None, initial_pose=None, shape=None, model=None,
-                 frontend=None, **kw):
-        assert frames.ndim == 4 and (frames.shape[2], frames.shape[1]) == camera.size
-        self.starts.append((initial_pose, shape))
+    def make(self, config, model=None):
         self.configs.append(config)
-        model = model or jm.default_model()
+        self.model = model or jm.default_model()
+        return self
+
+    def init(self, observation, *, camera, initial_pose=None, shape=None):
+        assert np.asarray(observation.labels).shape == (camera.height, camera.width)  # the working size
+        self.starts.append((initial_pose, shape))
         shp = np.ones((8, 3)) if shape is None else np.asarray(shape)
-        a = np.zeros(20) if initial_pose is None else np.array(initial_pose[0])
-        t = np.array([0.0, 300.0, 1800.0]) if initial_pose is None else np.array(initial_pose[1])
-        poses = []
+        if initial_pose is None:
+            return FakeState(np.zeros(20), np.array([0.0, 300.0, 1800.0]), shp, {"depth_mm": 1800.0})
+        return FakeState(np.array(initial_pose[0]), np.array(initial_pose[1]), shp, None)
 
-        def partial(n):
-            A = np.array([p[0] for p in poses[:n]]).reshape(n, 20)
-            tt = np.array([p[1] for p in poses[:n]]).reshape(n, 3)
-            J = joints_of(A, tt, model=model, shape=shp) if n else np.zeros((0, 9, 3))
-            return jm.Track(angles=A, translation=tt, joints=J, region_residual=np.full(n, 0.1),
-                            edge_residual=np.full(n, 1.0), seconds=np.full(n, 0.01), shape=shp, camera=camera,
-                            config=config, calibration={"depth_mm": 1800.0} if initial_pose is None else None)
-
-        for k in range(len(frames)):
-            i = self.calls
-            self.calls += 1
-            if frontend is not None:
-                frontend.observe(frames[k])
-            time.sleep(self.sleep_s)
-            if i == self.fail_at:
-                try:
-                    raise ValueError("corrupt frame")
-                except ValueError as e:
-                    raise jm.TrackingError(f"tracking failed at frame {k}", partial(k)) from e
-            if i == self.interrupt_at:
-                try:
-                    raise KeyboardInterrupt
-                except KeyboardInterrupt:
-                    raise jm.TrackingError(f"interrupted at frame {k}", partial(k)) from None
-            a = a.copy()
-            a[ANGLE_INDEX["l_shoulder_abduct"]] += 0.05
-            poses.append((a, t))
-        return partial(len(frames))
+    def step(self, state, observation):
+        i = self.calls
+        self.calls += 1
+        time.sleep(self.sleep_s)
+        if i == self.fail_at:
+            raise ValueError("corrupt frame")
+        if i == self.interrupt_at:
+            raise KeyboardInterrupt
+        a = state.angles.copy()
+        a[ANGLE_INDEX["l_shoulder_abduct"]] += 0.05
+        joints = joints_of(a[None], state.translation[None], model=self.model, shape=state.shape)[0]
+        return state._replace(angles=a), FrameEstimate(a, state.translation, joints, 0.1, 1.0)
 
 
 @pytest.fixture
-def fake_track(monkeypatch):
+def fake_tracker(monkeypatch):
     def install(**kw):
-        f = FakeTrack(**kw)
-        monkeypatch.setattr(track_cmd, "track", f)
+        f = FakeTracker(**kw)
+        monkeypatch.setattr(sys.modules["jaxmocap.track"], "make_tracker", f.make)  # the module, not jm.track
         return f
 
     return install
@@ -435,11 +525,11 @@ class FakeCapture:
         self.released = True
 
 
-def test_live_camera_drops_frames_rather_than_lag(seq, tmp_path, monkeypatch, fake_track):
-    fake = fake_track(sleep_s=0.03)
+def test_live_camera_drops_frames_rather_than_lag(seq, tmp_path, monkeypatch, fake_tracker):
+    fake = fake_tracker(sleep_s=0.03)
     frames = np.concatenate([seq.background[:N_BG], seq.frames])
     cap = FakeCapture(frames, fps=200.0)
-    monkeypatch.setattr(track_cmd, "_open_camera", lambda i: cap)
+    monkeypatch.setattr(sources, "_open_camera", lambda i: cap)
     out = tmp_path / "live"
     rc, stdout, err = main(["track", "--camera", 0, "--background", N_BG, "--delay", 0, "--max-frames", 5,
                             "--out", out])
@@ -457,10 +547,10 @@ def test_live_camera_drops_frames_rather_than_lag(seq, tmp_path, monkeypatch, fa
     assert bap.fps > 0
 
 
-def test_live_camera_stops_on_seconds_and_on_a_dead_camera(seq, tmp_path, monkeypatch, fake_track):
-    fake_track(sleep_s=0.01)
+def test_live_camera_stops_on_seconds_and_on_a_dead_camera(seq, tmp_path, monkeypatch, fake_tracker):
+    fake_tracker(sleep_s=0.01)
     frames = np.concatenate([seq.background[:N_BG], seq.frames])
-    monkeypatch.setattr(track_cmd, "_open_camera", lambda i: FakeCapture(frames, fps=100.0))
+    monkeypatch.setattr(sources, "_open_camera", lambda i: FakeCapture(frames, fps=100.0))
     t0 = time.monotonic()
     rc, _, err = main(["track", "--camera", 0, "--background", "0.06s", "--delay", 0, "--seconds", 1.5,
                        "--out", tmp_path / "a", "--no-overlay"])
@@ -470,10 +560,21 @@ def test_live_camera_stops_on_seconds_and_on_a_dead_camera(seq, tmp_path, monkey
     n = _json(dict(out=tmp_path / "a"))["n_frames"]
     assert 2 <= n <= 200
     # a camera that stops delivering frames ends the run; what was tracked is written
-    monkeypatch.setattr(track_cmd, "_open_camera", lambda i: FakeCapture(frames, fps=100.0, stop_after=N_BG + 3))
+    monkeypatch.setattr(sources, "_open_camera", lambda i: FakeCapture(frames, fps=100.0, stop_after=N_BG + 3))
     rc, _, err = main(["track", "--camera", 0, "--background", N_BG, "--delay", 0, "--out", tmp_path / "b"])
     assert rc == 0 and "stopped delivering frames" in err
     assert 1 <= _json(dict(out=tmp_path / "b"))["n_frames"] <= 3
+
+
+def test_ctrl_c_ends_a_live_run_and_keeps_its_frames(seq, tmp_path, monkeypatch, fake_tracker):
+    fake_tracker(interrupt_at=3)
+    frames = np.concatenate([seq.background[:N_BG], seq.frames])
+    monkeypatch.setattr(sources, "_open_camera", lambda i: FakeCapture(frames, fps=100.0))
+    rc, _, err = main(["track", "--camera", 0, "--background", N_BG, "--delay", 0, "--out", tmp_path / "o",
+                       "--no-progress"])
+    assert rc == 0, err  # Ctrl-C is how a live run ends
+    d = _json(dict(out=tmp_path / "o"))
+    assert d["status"] == "interrupted" and d["n_frames"] == 3 and "after 3 frames" in d["error"]
 
 
 def test_no_camera(tmp_path):
@@ -487,8 +588,8 @@ def test_no_camera(tmp_path):
 # ---------------------------------------------------------------------------
 
 
-def test_failure_mid_way_writes_the_frames_tracked_and_exits_non_zero(seq_path, tmp_path, fake_track):
-    fake_track(fail_at=2)
+def test_failure_mid_way_writes_the_frames_tracked_and_exits_non_zero(seq_path, tmp_path, fake_tracker):
+    fake_tracker(fail_at=2)
     out = tmp_path / "o"
     rc, _, err = main(["track", seq_path, "--out", out])
     assert rc == 2
@@ -500,8 +601,8 @@ def test_failure_mid_way_writes_the_frames_tracked_and_exits_non_zero(seq_path, 
     assert bvhio.readAsBvh(str(out / "track.bvh")).FrameCount == 2
 
 
-def test_interrupt_writes_the_frames_tracked(seq_path, tmp_path, fake_track):
-    fake_track(interrupt_at=3)
+def test_interrupt_writes_the_frames_tracked(seq_path, tmp_path, fake_tracker):
+    fake_tracker(interrupt_at=3)
     out = tmp_path / "o"
     rc, _, err = main(["track", seq_path, "--out", out])
     assert rc == 130 and "interrupted at frame 3, after 3 frames" in err
@@ -509,21 +610,21 @@ def test_interrupt_writes_the_frames_tracked(seq_path, tmp_path, fake_track):
     assert d["status"] == "interrupted" and d["n_frames"] == 3
 
 
-def test_failure_at_the_first_frame_keeps_earlier_outputs(seq_path, tmp_path, fake_track):
+def test_failure_at_the_first_frame_keeps_earlier_outputs(seq_path, tmp_path, fake_tracker):
     out = tmp_path / "o"
     out.mkdir()
-    for name in track_cmd.OUTPUT_FILES:
+    for name in OUTPUT_FILES:
         (out / name).write_text(f"earlier {name}")
-    fake_track(fail_at=0)
+    fake_tracker(fail_at=0)
     rc, _, err = main(["track", seq_path, "--out", out])
     assert rc == 2 and "tracking failed at frame 0 (ValueError: corrupt frame)" in err and "nothing was written" in err
-    for name in track_cmd.OUTPUT_FILES:
+    for name in OUTPUT_FILES:
         assert (out / name).read_text() == f"earlier {name}"
     assert not list(out.glob("*.part*"))
 
 
-def test_truncated_video_tracks_the_frames_that_can_be_read(seq, tmp_path, fake_track):
-    fake_track()
+def test_truncated_video_tracks_the_frames_that_can_be_read(seq, tmp_path, fake_tracker):
+    fake_tracker()
     frames = np.concatenate([seq.background[:N_BG], seq.frames, seq.frames, seq.frames])
     video = _write_video(tmp_path / "in.avi", frames, fourcc="MJPG")
     data = video.read_bytes()
@@ -572,6 +673,18 @@ BAD_INPUTS = {
                             "neither a sequence .npz nor a track.json"),
     "initial pose bad json": (lambda p, s: ["track", _npz(p, s), "--initial-pose", _text(p / "t.json", "{}")],
                               "not a track.json"),
+    "empty image folder": (lambda p, s: ["track", _images(p, []), "--background", "2"],
+                           "without PNG or JPEG images"),
+    "images without background": (lambda p, s: ["track", _images(p, s.frames[:3])], "--background 2s"),
+    "images all background": (lambda p, s: ["track", _images(p, s.frames[:3]), "--background", "3"],
+                              "nothing would be left"),
+    "unreadable image": (lambda p, s: ["track", _text(_images(p, []) / "1.png").parent, "--background", "1"],
+                         "cannot read"),
+    "images of two sizes": (lambda p, s: ["track", _images(p, [s.frames[0], s.frames[1][:60, :80], s.frames[2]]),
+                                          "--background", "2"], "the images must have one size"),
+    "bad fps": (lambda p, s: ["track", _images(p, s.frames[:3]), "--background", "1", "--fps", "0"],
+                "--fps must be"),
+    "fps of a sequence": (lambda p, s: ["track", _npz(p, s), "--fps", "10"], "--fps sets the frame rate"),
     "eval without truth": (lambda p, s: ["eval", _npz(p, s, truth=False)], "no ground-truth"),
     "eval missing track": (lambda p, s: ["eval", _npz(p, s), "--track", p], "no track at"),
 }
@@ -585,6 +698,12 @@ def _busy_port():
     s.listen(1)
     _busy.append(s)
     return s.getsockname()[1]
+
+
+def _images(p, frames):
+    folder = _write_images(p / "images", frames)
+    (folder / "readme.txt").write_text("not an image")
+    return folder
 
 
 def _text(path, text="hello"):
@@ -628,8 +747,8 @@ def _zero_frames(p, s):
 
 
 @pytest.mark.parametrize("case", sorted(BAD_INPUTS))
-def test_bad_input_gives_a_clear_error_and_writes_nothing(case, seq, tmp_path, fake_track):
-    fake = fake_track()
+def test_bad_input_gives_a_clear_error_and_writes_nothing(case, seq, tmp_path, fake_tracker):
+    fake = fake_tracker()
     argv_fn, message = BAD_INPUTS[case]
     p = tmp_path / "in"
     p.mkdir()
@@ -654,8 +773,8 @@ def test_bad_input_gives_a_clear_error_and_writes_nothing(case, seq, tmp_path, f
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root can write into read-only folders")
-def test_unwritable_output_folder(seq_path, tmp_path, fake_track):
-    fake = fake_track()
+def test_unwritable_output_folder(seq_path, tmp_path, fake_tracker):
+    fake = fake_tracker()
     out = tmp_path / "ro"
     out.mkdir()
     out.chmod(0o500)
@@ -666,14 +785,14 @@ def test_unwritable_output_folder(seq_path, tmp_path, fake_track):
     assert rc == 2 and "cannot write into the output folder" in err and fake.calls == 0
 
 
-def test_output_folder_without_write_permission(seq_path, tmp_path, fake_track, monkeypatch):
+def test_output_folder_without_write_permission(seq_path, tmp_path, fake_tracker, monkeypatch):
     """The write probe fails as it does in a folder without write permission (root may write anywhere)."""
-    fake = fake_track()
+    fake = fake_tracker()
 
     def denied(*a, **k):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(track_cmd.tempfile, "mkstemp", denied)
+    monkeypatch.setattr(sinks.tempfile, "mkstemp", denied)
     rc, _, err = main(["track", seq_path, "--out", tmp_path / "o"])
     assert rc == 2 and "cannot write into the output folder" in err and "Permission denied" in err
     assert fake.calls == 0
@@ -695,6 +814,29 @@ def test_stream_addresses():
             track_cmd.parse_stream_address(bad)
 
 
+class _Server:
+    def __init__(self):
+        self.sent = []
+
+    def send(self, index, angles):
+        self.sent.append((index, time.monotonic()))
+
+
+@pytest.mark.parametrize("live", [False, True])
+def test_the_stream_of_a_file_keeps_to_its_frame_rate(live):
+    """A file's frames are streamed no faster than its frame rate; a camera's as they are tracked."""
+    source = type("S", (), {"live": live, "fps": 20.0})()
+    server = _Server()
+    sink = sinks.StreamSink(server)
+    sink.start(source, None)
+    est = FrameEstimate(np.zeros(20), np.zeros(3), np.zeros((9, 3)), 0.1, 1.0)
+    for k in range(5):
+        sink.add(sources.Frame(k, k / 20, None), est)
+    span = server.sent[-1][1] - server.sent[0][1]
+    assert [i for i, _ in server.sent] == list(range(5))
+    assert (span >= 4 / 20 - 1e-3) if not live else (span < 4 / 20)
+
+
 def test_frames_or_seconds_and_sizes():
     assert _options.parse_frames_or_seconds("40", "x") == ("frames", 40)
     assert _options.parse_frames_or_seconds("2s", "x") == ("seconds", 2.0)
@@ -702,14 +844,15 @@ def test_frames_or_seconds_and_sizes():
     assert _options.parse_frames_or_seconds("bg.mp4", "x") is None
     with pytest.raises(ValueError):
         _options.parse_frames_or_seconds("0", "x")
-    assert track_cmd._background_count("2s", 25.0) == 50 and track_cmd._background_count("7", 25.0) == 7
+    assert sources.parse_background("2s") == sources.Leading(seconds=2.0) and str(sources.Leading(seconds=2.0)) == "2s"
+    assert sources.parse_background("2s").count(25.0) == 50 and sources.parse_background("7").count(25.0) == 7
     assert _options.parse_size("320x240") == (320, 240) and _options.parse_size("native") is None
     assert _options.parse_intrinsics("500,510,159.5,119.5") == (500, 510, 159.5, 119.5)
     cam = jm.Camera.from_fov(640, 480)
-    assert track_cmd.working_camera(cam, (160, 120)) == cam.scaled(160, 120)
+    assert working_camera(cam, (160, 120)) == cam.scaled(160, 120)
     wide = jm.Camera.from_fov(1280, 720)
-    assert track_cmd.working_camera(wide, (160, 120)).size == (160, 90)
-    assert track_cmd.working_camera(jm.Camera.default(), (320, 240)) == jm.Camera.default()
+    assert working_camera(wide, (160, 120)).size == (160, 90)
+    assert working_camera(jm.Camera.default(), (320, 240)) == jm.Camera.default()
 
 
 def test_compile_cache_is_enabled_once_and_respects_the_caller(tmp_path, monkeypatch):

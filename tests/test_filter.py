@@ -90,7 +90,7 @@ def test_filter_tracks_a_moving_target(variant):
     lower, upper = search_box(q0[20:], RegistrationConfig())
     state = init_state(q0, cfg)
     step = jax.jit(lambda s: filter_step(s, None, np.ones(4, bool), lower, upper, cost_fn=_toy_cost(target),
-                                         cfg=cfg, reg=RegistrationConfig()))
+                                         cfg=cfg))
     errs, n_simplex = [], 0
     for _ in range(12):
         state, info = step(state)

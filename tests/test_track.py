@@ -1,15 +1,19 @@
 """jaxmocap.track end to end on a short synthetic sequence, and its input checks."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import jaxmocap as jm
 from jaxmocap.synth import make_sequence
-from jaxmocap.track import TrackerConfig, TrackingError, check_frames, track
+from jaxmocap.filter import ParticleFilterConfig
+from jaxmocap.track import Session, TrackerConfig, TrackingError, check_frames, track
 
 FAST = TrackerConfig(registration=jm.RegistrationConfig(region_iters=40, edge_iters=20), progress=False)
+PF = dataclasses.replace(FAST, particle_filter=ParticleFilterConfig(n_particles=48))
+GOLDEN = Path(__file__).parent / "data" / "golden_tracks.npz"
 
 
 @pytest.fixture(scope="module")
@@ -112,14 +116,76 @@ def test_failure_midway_keeps_what_was_tracked(seq):
     assert ei.value.frame == 2 and not ei.value.interrupted
 
 
-def test_particle_filter_tracker(seq):
-    from jaxmocap.filter import ParticleFilterConfig
+@pytest.fixture(scope="module")
+def pf_tracked(seq):
+    return track(seq.frames[:4], camera=seq.camera, background=seq.background, config=PF,
+                 initial_pose=(seq.angles[0], seq.translation[0]))
 
-    cfg = dataclasses.replace(FAST, particle_filter=ParticleFilterConfig(n_particles=48))
-    tr = track(seq.frames[:4], camera=seq.camera, background=seq.background, config=cfg,
-               initial_pose=(seq.angles[0], seq.translation[0]))
-    err = tr.errors(seq)
-    assert tr.angles.shape == (4, 20) and err.mean_3d_mm < 100, err.summary()
+
+def test_particle_filter_tracker(seq, pf_tracked):
+    err = pf_tracked.errors(seq)
+    assert pf_tracked.angles.shape == (4, 20) and err.mean_3d_mm < 100, err.summary()
+
+
+def _same_as_golden(tr, name):
+    g = np.load(GOLDEN)
+    n = len(g[f"{name}_angles"])
+    assert tr.n_frames == n
+    np.testing.assert_allclose(tr.angles, g[f"{name}_angles"], atol=1e-5, err_msg=name)
+    np.testing.assert_allclose(tr.translation, g[f"{name}_translation"], atol=1e-3, err_msg=name)
+    np.testing.assert_allclose(tr.region_residual, g[f"{name}_F"], atol=1e-5, err_msg=name)
+    np.testing.assert_allclose(tr.edge_residual, g[f"{name}_D"], atol=1e-4, err_msg=name)
+    np.testing.assert_allclose(tr.shape, g[f"{name}_shape"], atol=1e-6, err_msg=name)
+
+
+def test_the_step_loop_gives_the_tracks_recorded_before_it(tracked, pf_tracked):
+    # tests/data/golden_tracks.npz: recorded by tests/data/record_golden_tracks.py with the
+    # per-frame loop track() had before the trackers became init/step objects
+    _same_as_golden(tracked, "registration")
+    _same_as_golden(pf_tracked, "particle_filter")
+
+
+def test_the_calibrated_start_gives_the_track_recorded_before(seq):
+    with pytest.warns(RuntimeWarning, match="calibration residual"):  # the avatar is not the model
+        tr = track(seq.frames[:3], camera=seq.camera, background=seq.background, config=FAST)
+    _same_as_golden(tr, "registration_calibrated")
+    assert tr.calibration is not None and tr.calibration["residual_final"] >= 0
+
+
+@pytest.mark.parametrize("config", [FAST, PF], ids=["registration", "particle_filter"])
+def test_a_session_fed_frame_by_frame_is_track(seq, tracked, pf_tracked, config):
+    whole = tracked if config is FAST else pf_tracked
+    session = Session(camera=seq.camera, background=seq.background, config=config,
+                      initial_pose=(seq.angles[0], seq.translation[0]))
+    for k in range(whole.n_frames):
+        est = session.push(seq.frames[k])
+        np.testing.assert_array_equal(est.angles, whole.angles[k])
+        assert est.seconds > 0
+    part = session.track()
+    np.testing.assert_array_equal(part.joints, whole.joints)
+    np.testing.assert_array_equal(part.edge_residual, whole.edge_residual)
+
+
+def test_one_compiled_program_per_distinct_program(seq, tracked):
+    """Configs that differ only in what a program does not compile in (iteration counts,
+    progress, mistrack criteria) share its compilation; a second run compiles nothing."""
+    from jaxmocap.trackers import particle, registration
+
+    init = (seq.angles[0], seq.translation[0])
+    n_reg = registration._register_program._cache_size()
+    n_pf = particle._filter_program._cache_size()
+    other = dataclasses.replace(FAST, registration=dataclasses.replace(FAST.registration, region_iters=7, edge_iters=3),
+                                mistrack=jm.MistrackCriteria(lost_mm=50.0))
+    for cfg in (FAST, other, FAST):
+        track(seq.frames[:2], camera=seq.camera, background=seq.background, config=cfg, initial_pose=init)
+    assert registration._register_program._cache_size() == n_reg  # the module's run compiled it already
+    assert particle._filter_program._cache_size() == n_pf
+    assert n_reg >= 1 and n_pf >= 1
+    # a setting the program compiles in gives a program of its own, once
+    moved = dataclasses.replace(FAST, registration=dataclasses.replace(FAST.registration, simplex_factor=2.0))
+    for _ in range(2):
+        track(seq.frames[:2], camera=seq.camera, background=seq.background, config=moved, initial_pose=init)
+    assert registration._register_program._cache_size() == n_reg + 1
 
 
 def test_track_calibrates_with_the_configs_calibration_settings(seq, monkeypatch):
@@ -138,7 +204,7 @@ def test_track_calibrates_with_the_configs_calibration_settings(seq, monkeypatch
         raise Stop
 
     monkeypatch.setattr(calib_module, "calibrate", fake_calibrate)
-    wanted = CalibrationConfig(depth_max_mm=2500.0, gradient={"max_steps": 5})
+    wanted = CalibrationConfig(start_pose="cactus")
     with pytest.raises(Stop):
         track(seq.frames[:2], camera=seq.camera, background=seq.background,
               config=dataclasses.replace(FAST, calibration=wanted))

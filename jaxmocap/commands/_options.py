@@ -1,5 +1,6 @@
 """Option parsing shared by ``jaxmocap track`` and ``jaxmocap eval``: the tracker's
-configuration (options and/or a JSON file), sizes, intrinsics, frame counts."""
+configuration (options and/or a JSON file, :mod:`jaxmocap.serialize`), sizes,
+intrinsics, frame counts, the initial pose."""
 
 from __future__ import annotations
 
@@ -10,10 +11,18 @@ import math
 import re
 from pathlib import Path
 
-from ..calibrate import START_POSES, CalibrationConfig
-from ..evaluate import MistrackCriteria
+import numpy as np
+
+from ..calibrate import START_POSES
+from ..io.sources import parse_frames_or_seconds
+from ..io.trackfile import TRACK_FORMAT, read_track_json
+from ..io.trackfile import config_to_json as config_to_dict
 from ..register import GradientConfig, RegistrationConfig
+from ..serialize import from_json
 from ..track import TrackerConfig
+
+__all__ = ["parse_size", "parse_intrinsics", "parse_frames_or_seconds", "add_tracker_options", "config_from_dict",
+           "config_to_dict", "load_config_file", "tracker_config", "load_initial_pose"]
 
 # ---------------------------------------------------------------------------
 # Small value parsers (argparse ``type=`` functions raise ArgumentTypeError)
@@ -47,24 +56,6 @@ def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
     if vals[0] <= 0 or vals[1] <= 0:
         raise ValueError(f"--intrinsics: the focal lengths fx, fy must be positive, got {text!r}")
     return vals
-
-
-def parse_frames_or_seconds(text: str, what: str) -> tuple[str, float] | None:
-    """``"40"`` -> ("frames", 40); ``"2s"`` / ``"2.5 s"`` -> ("seconds", 2.5); else None
-    (not a count: e.g. a file name)."""
-    s = str(text).strip().lower()
-    m = re.fullmatch(r"(\d+(?:\.\d*)?|\.\d+)\s*(s|sec|secs|seconds?)", s)
-    if m:
-        v = float(m.group(1))
-        if v <= 0:
-            raise ValueError(f"{what}: a duration must be positive, got {text!r}")
-        return "seconds", v
-    if re.fullmatch(r"\d+", s):
-        n = int(s)
-        if n <= 0:
-            raise ValueError(f"{what}: a frame count must be positive, got {text!r}")
-        return "frames", float(n)
-    return None
 
 
 def _positive_int(name):
@@ -102,8 +93,9 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("tracker settings (override --config)")
     g.add_argument("--config", metavar="FILE.json", default=None,
                    help="tracker settings as JSON: fields of TrackerConfig (working_size, time_budget_ms, calibrate, "
-                   "mistrack, render) and of RegistrationConfig (region_iters, edge_iters, simplex_factor, ..., "
-                   "gradient), flat or under \"registration\"; a track.json written by `jaxmocap track` also works")
+                   "calibration, particle_filter, frontend, render, mistrack) and of RegistrationConfig (region_iters, "
+                   "edge_iters, simplex_factor, ..., gradient), flat or under \"registration\"; a track.json "
+                   "written by `jaxmocap track` also works")
     g.add_argument("--region-iters", type=_positive_int("--region-iters"), default=None, metavar="N",
                    help="simplex iterations of the region step per frame (default 120)")
     g.add_argument("--edge-iters", type=_positive_int("--edge-iters"), default=None, metavar="N",
@@ -124,157 +116,49 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
                    "the elbows show, so the arm lengths are measured better)")
 
 
-def tracker_option_names() -> tuple[str, ...]:
-    """The argparse dests that :func:`add_tracker_options` adds (for commands that pass
-    them on to ``jaxmocap track``'s machinery)."""
-    p = argparse.ArgumentParser(add_help=False)
-    add_tracker_options(p)
-    return tuple(a.dest for a in p._actions)
 
-
-def _field_types(cls) -> dict[str, object]:
-    return {f.name: f for f in dataclasses.fields(cls)}
-
-
-def _coerce(value, default, name: str, where: str):
-    """Check a JSON value against the type of the field's default."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ValueError(f"{where}: {name} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{where}: {name} must be a whole number, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"{where}: {name} must be a number, got {value!r}")
-        return float(value)
-    if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise ValueError(f"{where}: {name} must be a list of numbers, got {value!r}")
-        return tuple(float(v) if isinstance(d, float) else v for v, d in zip(value, default)) + tuple(
-            value[len(default):])
-    return value
-
-
-def _build(cls, d: dict, where: str, nested: dict | None = None):
-    fields = _field_types(cls)
-    unknown = sorted(set(d) - set(fields))
-    if unknown:
-        raise ValueError(f"{where}: unknown setting(s) {', '.join(unknown)} for {cls.__name__}; known: "
-                         f"{', '.join(sorted(fields))}")
-    kw = {}
-    base = cls()
-    for k, v in d.items():
-        if nested and k in nested:
-            kw[k] = nested[k](v)
-            continue
-        default = getattr(base, k)
-        kw[k] = v if default is None else _coerce(v, default, k, where)
-    try:
-        return cls(**kw)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}: {e}") from None
-
-
-def _gradient(value, where: str):
-    if value is None or value is False:
-        return None
-    if value is True:
-        return GradientConfig()
-    if isinstance(value, dict):
-        return _build(GradientConfig, value, f"{where} gradient")
-    raise ValueError(f"{where}: gradient must be true, false, null or an object of GradientConfig fields, got {value!r}")
-
-
-def _registration(d: dict, where: str) -> RegistrationConfig:
-    if not isinstance(d, dict):
-        raise ValueError(f"{where}: registration must be an object of RegistrationConfig fields, got {d!r}")
-    return _build(RegistrationConfig, d, f"{where} registration", nested={"gradient": lambda v: _gradient(v, where)})
-
-
-def _calibration(value, where: str) -> CalibrationConfig:
-    if not isinstance(value, dict):
-        raise ValueError(f"{where}: calibration must be an object of CalibrationConfig fields, got {value!r}")
-    return _build(CalibrationConfig, value, f"{where} calibration",
-                  nested={"gradient": lambda v: _gradient(v, f"{where} calibration"),
-                          "population": lambda v: _population(v, f"{where} calibration")})
-
-
-def _population(value, where: str):
-    from ..optim.population import CrossEntropyConfig
-
-    if not isinstance(value, dict):
-        raise ValueError(f"{where}: population must be an object of CrossEntropyConfig fields, got {value!r}")
-    return _build(CrossEntropyConfig, value, f"{where} population")
-
-
-def _render(value, where: str):
-    if value is None:
-        return None
-    from ..render.config import RenderConfig
-
-    if not isinstance(value, dict):
-        raise ValueError(f"{where}: render must be an object of RenderConfig fields, got {value!r}")
-    return _build(RenderConfig, value, f"{where} render")
-
-
-def _working_size(value, where: str):
-    if value is None:
-        return None
-    if isinstance(value, str):
-        return parse_size(value, f"{where}: working_size")
-    if (isinstance(value, (list, tuple)) and len(value) == 2
-            and all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
-        return parse_size(f"{value[0]}x{value[1]}", f"{where}: working_size")
-    raise ValueError(f"{where}: working_size must be [width, height], \"WxH\" or null, got {value!r}")
-
-
-def _mistrack(value, where: str) -> MistrackCriteria:
-    if not isinstance(value, dict):
-        raise ValueError(f"{where}: mistrack must be an object of MistrackCriteria fields, got {value!r}")
-    return _build(MistrackCriteria, value, f"{where} mistrack")
+def _field_names(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
 
 
 def config_from_dict(d: dict, where: str = "config") -> TrackerConfig:
-    """A TrackerConfig from a JSON object (see ``--config``)."""
+    """A TrackerConfig from a JSON object (see ``--config``): :func:`jaxmocap.serialize.from_json`
+    after three conveniences: a track.json stands for its ``config``, RegistrationConfig
+    fields may be given at the top level, ``working_size`` may be ``"WxH"`` / ``"native"``."""
     if not isinstance(d, dict):
         raise ValueError(f"{where}: expected a JSON object of tracker settings, got {type(d).__name__}")
-    if d.get("format") == "jaxmocap-track":  # a track.json: its config
+    if d.get("format") == TRACK_FORMAT:  # a track.json: its config
         d = d.get("config") or {}
     d = dict(d)
-    reg_fields = set(_field_types(RegistrationConfig))
-    flat = {k: d.pop(k) for k in list(d) if k in reg_fields}
-    reg = d.pop("registration", None) or {}
-    if not isinstance(reg, dict):
-        raise ValueError(f"{where}: registration must be an object of RegistrationConfig fields, got {reg!r}")
-    both = sorted(set(flat) & set(reg))
-    if both:
-        raise ValueError(f"{where}: {', '.join(both)} given both at the top level and under registration")
-    nested = {
-        "registration": lambda v: v,
-        "working_size": lambda v: _working_size(v, where),
-        "render": lambda v: _render(v, where),
-        "mistrack": lambda v: _mistrack(v, where),
-        "calibration": lambda v: _calibration(v, where),
-    }
-    d["registration"] = _registration({**reg, **flat}, where)
-    if "time_budget_ms" in d and d["time_budget_ms"] is not None:
-        d["time_budget_ms"] = _coerce(d["time_budget_ms"], 1.0, "time_budget_ms", where)
-        if not d["time_budget_ms"] > 0:
-            raise ValueError(f"{where}: time_budget_ms must be positive, got {d['time_budget_ms']}")
-    unknown = sorted(set(d) - set(_field_types(TrackerConfig)))
+    reg_fields, top_fields = _field_names(RegistrationConfig), _field_names(TrackerConfig)
+    unknown = sorted(set(d) - top_fields - reg_fields)
     if unknown:
         raise ValueError(
-            f"{where}: unknown setting(s) {', '.join(unknown)}; known: {', '.join(sorted(_field_types(TrackerConfig)))} "
+            f"{where}: unknown setting(s) {', '.join(unknown)}; known: {', '.join(sorted(top_fields))} "
             f"(TrackerConfig) and {', '.join(sorted(reg_fields))} (RegistrationConfig, at the top level or under "
             "\"registration\")")
-    return _build(TrackerConfig, d, where, nested=nested)
+    flat = {k: d.pop(k) for k in list(d) if k in reg_fields and k not in top_fields}
+    if flat:
+        reg = d.get("registration", {})
+        if not isinstance(reg, dict):
+            raise ValueError(f"{where}.registration must be an object of RegistrationConfig fields, got {reg!r}")
+        both = sorted(set(flat) & set(reg))
+        if both:
+            raise ValueError(f"{where}: {', '.join(both)} given both at the top level and under registration")
+        d["registration"] = {**reg, **flat}
+    ws = d.get("working_size")
+    if isinstance(ws, str):
+        d["working_size"] = parse_size(ws, f"{where}.working_size")
+    elif isinstance(ws, (list, tuple)) and len(ws) == 2 and all(type(v) is int for v in ws):
+        d["working_size"] = parse_size(f"{ws[0]}x{ws[1]}", f"{where}.working_size")
+    cfg = from_json(TrackerConfig, d, where)
+    if cfg.time_budget_ms is not None and not cfg.time_budget_ms > 0:
+        raise ValueError(f"{where}.time_budget_ms must be positive, got {cfg.time_budget_ms}")
+    return cfg
 
 
 def load_config_file(path) -> TrackerConfig:
+    """``--config FILE``: a TrackerConfig from a JSON file (or a track.json)."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"--config: the settings file {p} does not exist")
@@ -282,7 +166,10 @@ def load_config_file(path) -> TrackerConfig:
         d = json.loads(p.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"--config: {p} is not valid JSON ({e})") from None
-    return config_from_dict(d, where=f"--config {p}")
+    try:
+        return config_from_dict(d)
+    except ValueError as e:
+        raise ValueError(f"--config {p}: {e}") from None
 
 
 def tracker_config(args) -> TrackerConfig:
@@ -298,9 +185,7 @@ def tracker_config(args) -> TrackerConfig:
         changes["simplex_factor"] = args.simplex_factor
     if args.gradient:
         changes["gradient"] = reg.gradient or GradientConfig()
-    if changes:
-        reg = dataclasses.replace(reg, **changes)
-    top = {"registration": reg}
+    top = {"registration": dataclasses.replace(reg, **changes)}
     if args.first_pose is not None:
         top["calibration"] = dataclasses.replace(cfg.calibration, start_pose=args.first_pose)
     if args.working_size is not None:
@@ -312,14 +197,31 @@ def tracker_config(args) -> TrackerConfig:
     return dataclasses.replace(cfg, **top)
 
 
-def config_to_dict(cfg: TrackerConfig) -> dict:
-    """JSON-ready form of a TrackerConfig (read back by :func:`config_from_dict`)."""
-    d = dataclasses.asdict(cfg)
-    d.pop("progress", None)
-    ws = d.get("working_size")
-    d["working_size"] = None if ws is None else list(ws)
-    d["registration"]["base_step"] = list(d["registration"]["base_step"])
-    d["calibration"]["restart_factors"] = list(d["calibration"]["restart_factors"])
-    if not isinstance(cfg.calibration.start_pose, str):
-        d["calibration"]["start_pose"] = dict(cfg.calibration.start_pose)
-    return d
+def load_initial_pose(path) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray | None]:
+    """``--initial-pose FILE`` -> ((angles (20,) rad, translation (3,) mm), shape (8, 3) or None):
+    a sequence .npz's first true pose, or a track.json's first pose and calibrated shape."""
+    from ..body import validate_angles
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"--initial-pose: {p} does not exist")
+    if p.suffix.lower() == ".npz":
+        from ..sequence import load_sequence
+
+        seq = load_sequence(p)
+        if seq.angles is None or seq.translation is None or len(seq.angles) == 0:
+            raise ValueError(f"--initial-pose: {p} has no ground-truth pose (angles and translation); give a "
+                             "synthetic sequence or a track.json")
+        a, t, shape = np.asarray(seq.angles[0], float), np.asarray(seq.translation[0], float), None
+    elif p.suffix.lower() == ".json":
+        d = read_track_json(p)
+        a, t = d["angles"][0], d["translation"][0]
+        shape = np.asarray(d["shape"], float) if d.get("shape") is not None else None
+        if shape is not None and shape.shape != (8, 3):
+            raise ValueError(f"--initial-pose: {p} has a shape of {shape.shape}, not (8, 3)")
+    else:
+        raise ValueError(f"--initial-pose: {p} is neither a sequence .npz nor a track.json")
+    validate_angles(a, f"--initial-pose {p}")
+    if t.shape != (3,) or not np.isfinite(t).all():
+        raise ValueError(f"--initial-pose: {p} has no valid translation ({t})")
+    return (a, t), shape

@@ -20,7 +20,8 @@ import numpy as np
 
 from ..body import EVAL_JOINTS, JOINT_NAMES
 from ..evaluate import MistrackCriteria, joint_errors
-from ._options import add_tracker_options, config_from_dict, tracker_option_names
+from ..serialize import from_json
+from ._options import add_tracker_options, load_initial_pose, tracker_config
 from .track import help_text
 
 
@@ -80,14 +81,20 @@ def format_errors(err, per_2d: dict) -> str:
     return "\n".join(lines)
 
 
+def _note(msg: str) -> None:
+    print(f"jaxmocap eval: {msg}", file=sys.stderr, flush=True)
+
+
 def run(args) -> int:
+    from ..io.sinks import Status, output_sinks
+    from ..io.sources import SourceOptions, open_source
+    from ..io.trackfile import read_track_json
     from ..sequence import load_sequence
-    from .track import read_track_json, run_tracking
+    from .track import run_tracking
 
     if args.track is not None and (args.out is not None or args.max_frames is not None or args.initial_pose):
         raise ValueError("--out, --max-frames and --initial-pose are for tracking here; they do not go with --track")
-    if args.max_frames is not None and args.max_frames < 1:
-        raise ValueError(f"--max-frames must be at least 1, got {args.max_frames}")
+    options = SourceOptions(max_frames=args.max_frames)
     seq_path = Path(args.sequence)
     seq = load_sequence(seq_path)
     if seq.joints is None:
@@ -99,25 +106,24 @@ def run(args) -> int:
         if (cam.get("width"), cam.get("height")) != (seq.camera.width, seq.camera.height):
             raise ValueError(f"the track {d['path']} was made from {cam.get('width')}x{cam.get('height')} frames but "
                              f"{seq_path} is {seq.camera.width}x{seq.camera.height}; is it the track of this sequence?")
-        if d.get("config"):
-            criteria = config_from_dict(d["config"], where=d["path"]).mistrack
+        if isinstance(d.get("config"), dict):  # only its mistrack criteria: older settings layouts still evaluate
+            criteria = from_json(MistrackCriteria, d["config"].get("mistrack", {}), f"{d['path']}: config.mistrack")
         frame, joints, names, F, D = d["frame"], d["joints"], tuple(d["joint_names"]), d["F"], d["D_C"]
         source = d["path"]
         if d.get("status") not in (None, "complete"):
-            print(f"jaxmocap eval: note: the track is {d['status']} ({d.get('error')}); evaluating its "
-                  f"{len(frame)} frames", file=sys.stderr)
+            _note(f"note: the track is {d['status']} ({d.get('error')}); evaluating its {len(frame)} frames")
     else:
-        targs = argparse.Namespace(input=str(seq_path), camera=None, background=None, hfov=None, intrinsics=None,
-                                   max_frames=args.max_frames, seconds=None, initial_pose=args.initial_pose,
-                                   **{k: getattr(args, k) for k in tracker_option_names()})
-        res = run_tracking(targs, out_dir=args.out, progress=not args.no_progress)
-        tracked = res.tracked
-        if res.status != "complete":
-            print(f"jaxmocap eval: note: tracking {res.status} ({res.error}); evaluating the "
-                  f"{len(tracked.results)} frames tracked", file=sys.stderr)
-        t = tracked.track
-        criteria = t.config.mistrack if t.config is not None else MistrackCriteria()
-        frame, joints, names, F, D = tracked.indices, t.joints, t.joint_names, t.region_residual, t.edge_residual
+        config = tracker_config(args)
+        init = load_initial_pose(args.initial_pose) if args.initial_pose else None
+        sinks = output_sinks(args.out, input=str(seq_path)) if args.out is not None else []
+        with open_source(seq_path, options=options, note=_note) as src:
+            res = run_tracking(src, sinks, config=config, initial_pose=init, progress=not args.no_progress,
+                               note=_note)
+        if res.status is not Status.COMPLETE:
+            _note(f"note: tracking {res.status.value} ({res.error}); evaluating the {res.n_frames} frames tracked")
+        t = res.track
+        criteria = config.mistrack
+        frame, joints, names, F, D = res.indices, t.joints, t.joint_names, t.region_residual, t.edge_residual
         source = f"tracked now ({res.wall_s:.1f} s)"
     err, per_2d = evaluate_track(seq, frame, joints, names, F, D, criteria)
     print(f"{seq_path.name}: {len(frame)} frames, {source}")

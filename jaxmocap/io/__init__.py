@@ -1,4 +1,6 @@
-"""Outputs of the tracker: MPEG-4 BAP files and a TCP BAP stream, BVH export."""
+"""The tracker's edges: frame sources (sequence files, videos, image folders, live
+cameras), sinks of tracked frames (MPEG-4 BAP files and a TCP BAP stream, BVH, overlay
+video, track.json/CSV) and the loop between them (:func:`track_source`)."""
 
 from .bap import (
     ANGLES_MASK,
@@ -19,6 +21,32 @@ from .bap import (
 )
 from .bvh import R_BVH_CAM, bvh_skeleton, write_bvh
 from .stream import BapClient, BapServer, ClientStats, StreamFrame, parse_host_port
+from .sources import (
+    CameraSource,
+    Frame,
+    ImageFolderSource,
+    Leading,
+    SequenceSource,
+    Source,
+    SourceOptions,
+    VideoSource,
+    open_source,
+)
+from .trackfile import TRACK_FORMAT, csv_header, read_track_json, write_track_csv, write_track_json
+from .sinks import (
+    OUTPUT_FILES,
+    BapFileSink,
+    BvhSink,
+    Outcome,
+    OverlaySink,
+    Sink,
+    Status,
+    StreamSink,
+    TrackCsvSink,
+    TrackJsonSink,
+    output_sinks,
+    track_source,
+)
 
 __all__ = [
     "ANGLES_MASK",
@@ -44,4 +72,30 @@ __all__ = [
     "ClientStats",
     "StreamFrame",
     "parse_host_port",
+    "CameraSource",
+    "Frame",
+    "ImageFolderSource",
+    "Leading",
+    "SequenceSource",
+    "Source",
+    "SourceOptions",
+    "VideoSource",
+    "open_source",
+    "TRACK_FORMAT",
+    "csv_header",
+    "read_track_json",
+    "write_track_csv",
+    "write_track_json",
+    "OUTPUT_FILES",
+    "BapFileSink",
+    "BvhSink",
+    "Outcome",
+    "OverlaySink",
+    "Sink",
+    "Status",
+    "StreamSink",
+    "TrackCsvSink",
+    "TrackJsonSink",
+    "output_sinks",
+    "track_source",
 ]

@@ -23,6 +23,7 @@ silhouette would not fit is flagged (its costs become +inf, see
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -207,11 +208,8 @@ def _newell(points: np.ndarray) -> np.ndarray:
     return np.cross(points, nxt).sum(0)
 
 
-_CACHE: list = []
-
-
 def render_structure(model: BodyModel) -> RenderStructure:
-    """The (cached) render structure of ``model``."""
+    """The render structure of ``model``, built once per :attr:`BodyModel.key`."""
     import jax
 
     if isinstance(model.vertices_local_mm, jax.core.Tracer):
@@ -219,12 +217,17 @@ def render_structure(model: BodyModel) -> RenderStructure:
             "the BodyModel is being traced: pass it closed over or as a static argument "
             "(its mesh fixes the renderer's structure), not as a jit argument"
         )
-    for m, s in _CACHE:
-        if m is model:
-            return s
-    s = _build(model)
-    _CACHE[:] = ([(model, s)] + _CACHE)[:8]
-    return s
+    return _structure_of(model.key)
+
+
+@functools.lru_cache(maxsize=16)
+def _structure_of(key) -> RenderStructure:
+    import jax
+
+    from ..mesh import model_of
+
+    with jax.ensure_compile_time_eval():
+        return _build(model_of(key))
 
 
 def _build(model: BodyModel) -> RenderStructure:
