@@ -111,6 +111,11 @@ class ParticleFilterConfig:
     edge_fraction: float = 0.3
     seed: int = 0
 
+    def compiled(self) -> "ParticleFilterConfig":
+        """The part of this config a compiled filter step is keyed by: the ``seed`` only
+        starts the random key of the filter's state (:func:`init_state`), outside it."""
+        return dataclasses.replace(self, seed=0)
+
     def __post_init__(self):
         if self.n_particles < 2:
             raise ValueError("a particle filter needs at least 2 particles")

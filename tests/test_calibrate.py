@@ -3,6 +3,7 @@ compiled programs and input checks."""
 
 import dataclasses
 import importlib
+from pathlib import Path
 import typing
 import warnings
 
@@ -484,6 +485,18 @@ def test_quick_calibration_finds_the_depth_and_reports(quick):
     assert set(report) == {"head_centroid_px", "depth_mm", "coarse_depth_mm", "residual_after_translation",
                            "residual_after_pose", "residual_final", "shape", "joints_outside_frame",
                            "parts_at_frame_border", "trunk_angles_deg"}
+
+
+def test_the_calibration_is_the_one_recorded_before_it_became_a_pipeline(quick):
+    # tests/data/golden_calibration.npz: the same frame and settings calibrated by the
+    # single-module calibration of commit 34e6c39 (CalibrationConfig(depth_steps=23,
+    # pose_iters=40, shape_iters=40, restart_factors=(1.0,)) in its flat layout)
+    g = np.load(Path(__file__).parent / "data" / "golden_calibration.npz")
+    _, _, (shape, (a, t), report), _ = quick
+    np.testing.assert_allclose(shape, g["shape"], atol=1e-6)
+    np.testing.assert_allclose(a, g["angles"], atol=1e-6)
+    np.testing.assert_allclose(t, g["translation"], atol=1e-3)
+    assert report["residual_final"] == pytest.approx(float(g["residual_final"]), abs=1e-6)
 
 
 def test_one_compiled_program_per_distinct_program(quick):

@@ -219,9 +219,10 @@ def test_the_command_gives_the_poses_of_one_track_call(run, seq):
     assert np.allclose(tr.shape, d["shape"], atol=1e-6)
 
 
-# few particles and no local optimisation (whose simplices would add half a minute of compilation)
+# the particle filter of tests/test_track.py (48 particles; the seed is not compiled in): one
+# compilation of its step serves both files through the persistent compilation cache
 PF_CONFIG = {"region_iters": 10, "edge_iters": 5,
-             "particle_filter": {"n_particles": 24, "seed": 3, "local_optimisation": False}}
+             "particle_filter": {"n_particles": 48, "seed": 3}}
 
 
 def test_particle_filter_runs_live_and_gives_the_poses_of_track(seq, seq_path, tmp_path, monkeypatch):
@@ -229,7 +230,7 @@ def test_particle_filter_runs_live_and_gives_the_poses_of_track(seq, seq_path, t
     poses jaxmocap.track() gives for the frames the run took; its track.json is a --config."""
     cfg_path = _text(tmp_path / "pf.json", json.dumps(PF_CONFIG))
     cfg = _options.load_config_file(cfg_path)
-    assert cfg.particle_filter.n_particles == 24 and cfg.registration.edge_iters == 5
+    assert cfg.particle_filter.n_particles == 48 and cfg.registration.edge_iters == 5
     frames = np.concatenate([seq.background[:N_BG], seq.frames])
     camera = sources.SourceOptions().camera_for(seq.camera.width, seq.camera.height)  # a camera's default
     start = (seq.angles[0], seq.translation[0])
@@ -245,7 +246,7 @@ def test_particle_filter_runs_live_and_gives_the_poses_of_track(seq, seq_path, t
     d = _json(dict(out=out))
     idx = np.array([f["frame"] for f in d["frames"]])
     assert d["status"] == "complete" and len(idx) == T and idx[0] >= N_BG
-    assert d["config"]["particle_filter"]["n_particles"] == 24
+    assert d["config"]["particle_filter"]["n_particles"] == 48
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         ref = jm.track(frames[np.minimum(idx, len(frames) - 1)], camera=camera, background=frames[:N_BG],
@@ -264,7 +265,7 @@ def test_a_track_json_of_the_particle_filter_is_a_config(seq_path, tmp_path, fak
                        "--max-frames", 2])
     assert rc == 0, err
     assert fake.configs[1] == fake.configs[0] == _options.load_config_file(cfg_path)
-    assert fake.configs[1].particle_filter == ParticleFilterConfig(n_particles=24, seed=3, local_optimisation=False)
+    assert fake.configs[1].particle_filter == ParticleFilterConfig(n_particles=48, seed=3)
 
 
 def test_eval_of_the_written_track(run, seq, seq_path, tmp_path):

@@ -80,8 +80,8 @@ class ParticleFilterTracker(AbstractTracker):
         else:
             moved = np.ones(4, bool)
         fstate, info = _filter_program(state.filter, observation, jnp.asarray(moved), state.translation, state.shape,
-                                       model_key=self.model_key, camera_key=state.camera.cache_key(), config=cfg,
-                                       box_mm=float(self.box_mm), render=self.render)
+                                       model_key=self.model_key, camera_key=state.camera.cache_key(),
+                                       config=cfg.compiled(), box_mm=float(self.box_mm), render=self.render)
         a, t = unpack(info.estimate)
         best = int(jnp.argmax(fstate.log_weights))
         est = frame_estimate(self.model_key, a, t, state.shape, info.F[best], info.D[best])
