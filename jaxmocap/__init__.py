@@ -35,7 +35,7 @@ from .evaluate import Errors, MistrackCriteria, joint_errors
 from .frontend import Frontend, FrontendConfig
 from .observation import Observation, observation_from_class_map
 from .register import GradientConfig, RegistrationConfig
-from .track import Track, TrackerConfig, TrackingError, track
+from .track import Session, Track, TrackerConfig, TrackingError, track
 from .costs import evaluate_poses
 from .calibrate import calibrate
 from . import render

@@ -123,3 +123,134 @@ def joint_errors(
         lost_frames=int((per_frame_3d > criteria.lost_mm).sum()),
         mistracked_frames=mis,
     )
+
+
+# ---------------------------------------------------------------------------
+# Real-motion measures: root-relative, absolute, 2-D, mistracked, jitter, bones
+# ---------------------------------------------------------------------------
+
+#: the joints the shoulder midpoint (the root of the root-relative measures) is made of
+SHOULDERS: tuple[str, str] = ("l_shoulder", "r_shoulder")
+#: (parent, child) of the bones whose lengths should stay constant
+ARM_BONES: tuple[tuple[str, str], ...] = (("l_shoulder", "l_elbow"), ("l_elbow", "l_wrist"),
+                                          ("r_shoulder", "r_elbow"), ("r_elbow", "r_wrist"))
+#: a frame is mistracked when any elbow or wrist is this far off, root-relative (mm)
+MISTRACK_ROOT_RELATIVE_MM = 150.0
+
+
+@dataclasses.dataclass
+class MotionErrors:
+    """Errors of a tracked clip against its ground truth, per frame and summarised.
+
+    * ``root_relative_mm`` (T,): mean over elbows and wrists of the distance after the
+      shoulder midpoints are aligned (a translation only: no scale, no rotation).
+    * ``absolute_mm`` (T,) or None: the same in the camera frame, nothing aligned (None
+      for an estimate without a camera-frame position, such as MediaPipe's).
+    * ``image_px`` (T,) or None: the mean 2-D error of elbows and wrists at the frame's
+      own size.
+    * ``mistracked``: frames with any elbow or wrist over ``mistrack_mm`` root-relative.
+    * ``jitter_mm`` and ``true_jitter_mm``: the mean norm of the second difference of the
+      root-relative elbow and wrist positions (mm per frame squared), estimated and true.
+    * ``bone_std_mm``: the standard deviation over frames of each arm bone's length in the
+      estimate (0 for a rigid skeleton), ``per_joint_root_relative_mm`` per joint.
+    """
+
+    root_relative_mm: np.ndarray
+    absolute_mm: np.ndarray | None
+    image_px: np.ndarray | None
+    per_joint_root_relative_mm: dict
+    mistracked: np.ndarray
+    jitter_mm: float
+    true_jitter_mm: float
+    bone_std_mm: dict
+    mistrack_mm: float = MISTRACK_ROOT_RELATIVE_MM
+
+    @property
+    def n_frames(self) -> int:
+        return int(len(self.root_relative_mm))
+
+    def summary_dict(self) -> dict:
+        def mean(x):
+            return None if x is None else float(np.mean(x))
+
+        return dict(
+            frames=self.n_frames, root_relative_mm=mean(self.root_relative_mm), absolute_mm=mean(self.absolute_mm),
+            image_px=mean(self.image_px), mistracked_frames=int(self.mistracked.sum()),
+            mistracked_fraction=float(self.mistracked.mean()) if self.n_frames else 0.0,
+            jitter_mm=self.jitter_mm, true_jitter_mm=self.true_jitter_mm,
+            jitter_ratio=self.jitter_mm / self.true_jitter_mm if self.true_jitter_mm > 0 else None,
+            per_joint_root_relative_mm=dict(self.per_joint_root_relative_mm), bone_std_mm=dict(self.bone_std_mm),
+        )
+
+
+def _named(joints, names, wanted) -> np.ndarray:
+    names = tuple(names)
+    missing = [j for j in wanted if j not in names]
+    if missing:
+        raise ValueError(f"joints lack {', '.join(missing)} (joint names: {names})")
+    return np.asarray(joints, np.float64)[:, [names.index(j) for j in wanted]]
+
+
+def _jitter(x) -> float:
+    """Mean norm of the second difference over frames of (T, J, 3) positions."""
+    if len(x) < 3:
+        return float("nan")
+    return float(np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=-1).mean())
+
+
+def motion_errors(joints_est_mm, joints_true_mm, *, est_names=JOINT_NAMES, true_names=JOINT_NAMES,
+                  camera: Camera | None = None, est_uv_px=None, absolute: bool = True,
+                  mistrack_mm: float = MISTRACK_ROOT_RELATIVE_MM) -> MotionErrors:
+    """:class:`MotionErrors` of estimated joints (T, J, 3) mm against the truth (T, J', 3)
+    mm, both in the camera frame (or, with ``absolute=False``, the estimate in any frame
+    with the camera's axes, e.g. a peer's hip-centred world landmarks).  The 2-D error
+    projects both with ``camera`` (the frame's own size), or takes the estimate's image
+    positions ``est_uv_px`` (T, 4, 2) of the elbows and wrists (EVAL_JOINTS order)."""
+    wanted = SHOULDERS + EVAL_JOINTS
+    est = _named(joints_est_mm, est_names, wanted)
+    true = _named(joints_true_mm, true_names, wanted)
+    if est.shape != true.shape:
+        raise ValueError(f"estimated joints cover {est.shape[0]} frames, the truth {true.shape[0]}")
+    if not np.isfinite(est).all():
+        raise ValueError("estimated joints contain NaN or inf")
+    rel_e = est[:, 2:] - est[:, :2].mean(1, keepdims=True)
+    rel_t = true[:, 2:] - true[:, :2].mean(1, keepdims=True)
+    d_rel = np.linalg.norm(rel_e - rel_t, axis=-1)  # (T, 4)
+    d_abs = np.linalg.norm(est[:, 2:] - true[:, 2:], axis=-1).mean(-1) if absolute else None
+    image = None
+    if camera is not None:
+        uv_t, _ = camera.project_np(true[:, 2:])
+        uv_e = camera.project_np(est[:, 2:])[0] if est_uv_px is None and absolute else est_uv_px
+        if uv_e is not None:
+            image = np.linalg.norm(np.asarray(uv_e, np.float64) - uv_t, axis=-1).mean(-1)
+    bones = {}
+    for a, b in ARM_BONES:
+        e = _named(joints_est_mm, est_names, (a, b))
+        bones[f"{a}-{b}"] = float(np.linalg.norm(e[:, 1] - e[:, 0], axis=-1).std())
+    return MotionErrors(
+        root_relative_mm=d_rel.mean(-1), absolute_mm=d_abs, image_px=image,
+        per_joint_root_relative_mm={j: float(d_rel[:, k].mean()) for k, j in enumerate(EVAL_JOINTS)},
+        mistracked=(d_rel > mistrack_mm).any(-1), jitter_mm=_jitter(rel_e), true_jitter_mm=_jitter(rel_t),
+        bone_std_mm=bones, mistrack_mm=float(mistrack_mm))
+
+
+def summarise_clips(per_clip: dict[str, dict]) -> dict:
+    """The overall figures of several clips' :meth:`MotionErrors.summary_dict`: the mean
+    over clips of each mean (every clip weighs the same), the mistracked fraction over
+    all frames, and the jitter ratio of the mean jitters."""
+    rows = list(per_clip.values())
+    if not rows:
+        return {}
+
+    def mean_of(key):
+        v = [r[key] for r in rows if r.get(key) is not None]
+        return float(np.mean(v)) if v else None
+
+    frames = sum(r["frames"] for r in rows)
+    jit, true_jit = mean_of("jitter_mm"), mean_of("true_jitter_mm")
+    return dict(clips=len(rows), frames=frames, root_relative_mm=mean_of("root_relative_mm"),
+                absolute_mm=mean_of("absolute_mm"), image_px=mean_of("image_px"),
+                mistracked_frames=int(sum(r["mistracked_frames"] for r in rows)),
+                mistracked_fraction=float(sum(r["mistracked_frames"] for r in rows) / max(frames, 1)),
+                jitter_mm=jit, true_jitter_mm=true_jit,
+                jitter_ratio=jit / true_jit if jit is not None and true_jit else None)

@@ -59,6 +59,10 @@ class TrackerConfig:
     calibrate: bool = True
     calibration: CalibrationConfig = dataclasses.field(default_factory=CalibrationConfig)
     frontend: FrontendConfig = dataclasses.field(default_factory=FrontendConfig)
+    #: frames searched for a face (the subject facing the camera) before tracking starts
+    #: on the first frame that shows one (3 s at 25 fps); the frames before it are not
+    #: tracked (``Track.frame_index``)
+    start_search_frames: int = 75
     render: RenderConfig = dataclasses.field(default_factory=RenderConfig)
     mistrack: MistrackCriteria = dataclasses.field(default_factory=MistrackCriteria)
     progress: bool = True
@@ -91,17 +95,24 @@ class Track:
     joint_names: tuple[str, ...] = JOINT_NAMES
     config: TrackerConfig | None = None
     calibration: dict | None = None
+    #: (T,) the input frame of each row (tracking starts at the first frame with a face)
+    frame_index: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.frame_index is None:
+            self.frame_index = np.arange(len(self.angles))
 
     @staticmethod
     def from_estimates(estimates: Seq[FrameEstimate], *, shape, camera: Camera, config=None,
-                       calibration=None) -> "Track":
+                       calibration=None, frame_index=None) -> "Track":
         """The Track of per-frame estimates (any number, zero included)."""
         T = len(estimates)
         col = lambda name, shp: np.array([getattr(e, name) for e in estimates], np.float64).reshape((T,) + shp)  # noqa: E731
         return Track(angles=col("angles", (N_ANGLES,)), translation=col("translation", (3,)),
                      joints=col("joints_cam_mm", (len(JOINT_NAMES), 3)), region_residual=col("region_residual", ()),
                      edge_residual=col("edge_residual", ()), seconds=col("seconds", ()), shape=np.asarray(shape),
-                     camera=camera, config=config, calibration=calibration)
+                     camera=camera, config=config, calibration=calibration,
+                     frame_index=None if frame_index is None else np.asarray(frame_index, np.int64))
 
     @property
     def n_frames(self) -> int:
@@ -116,10 +127,9 @@ class Track:
         """Errors against a synthetic sequence's ground truth (thesis 3.16-3.18)."""
         if sequence.joints is None:
             raise ValueError("the sequence has no ground-truth joints")
-        T = self.n_frames
         crit = self.config.mistrack if self.config else MistrackCriteria()
         return joint_errors(
-            self.joints, sequence.joints[:T], sequence.camera, est_names=self.joint_names,
+            self.joints, sequence.joints[self.frame_index], sequence.camera, est_names=self.joint_names,
             true_names=sequence.joint_names or JOINT_NAMES, region_residual=self.region_residual,
             edge_residual=self.edge_residual, criteria=crit,
         )
@@ -177,11 +187,20 @@ class Session:
     """The per-frame pipeline (front end -> tracker step) of one tracked sequence, fed
     one frame at a time: :meth:`push` takes a BGR frame at ``camera``'s size,
     :meth:`push_observation` an observation at the working resolution (bypassing the
-    front end).  The front end is learned on ``background`` and the first frame (unless
-    a learned ``frontend`` is given), and the tracker starts on the first frame
-    (calibrated unless ``initial_pose`` is given).  :meth:`track` is the Track of the
-    frames pushed so far.  Raises what the front end or the tracker raise; the frames
-    tracked before stay in :meth:`track`.
+    front end).
+
+    The front end learns the background from ``background`` (unless a learned
+    ``frontend`` is given), then searches each frame for the subject's face, at the
+    frame's own resolution, before anything is downsampled: tracking starts on the first
+    frame that shows one (the subject facing the camera; calibrated there unless
+    ``initial_pose`` is given), and the frames before it give no estimate
+    (:meth:`push` returns None; so do the frames where the subject's colours cannot be
+    sampled or the calibration finds no head: the next frame is tried).  When none of
+    the first ``TrackerConfig.start_search_frames`` frames can start, :meth:`push`
+    raises :class:`jaxmocap.frontend.NoFaceFoundError` (or the last problem).  :meth:`track` is the Track of the
+    frames tracked so far (``frame_index``: their numbers among the frames pushed).
+    Raises what the front end or the tracker raise; the frames tracked before stay in
+    :meth:`track`.
     """
 
     def __init__(self, *, camera: Camera, background=None, config: TrackerConfig | None = None,
@@ -196,35 +215,79 @@ class Session:
         self._start = (initial_pose, shape)
         self.state = None
         self.estimates: list[FrameEstimate] = []
+        self.frame_index: list[int] = []
+        self.pushed = 0  # frames pushed so far
+        self._start_problem: str | None = None  # why the last frame tried could not start
 
-    def _learn(self, image: np.ndarray) -> None:
-        from .frontend import Frontend
-
-        bg = self._background
-        if bg is not None:
-            bg = np.stack([resize_to(b, self.working_camera) for b in check_frames(bg, self.camera, "background")])
-        self.frontend = Frontend(self.config.frontend).learn(bg, image)
-
-    def push(self, image) -> FrameEstimate:
-        """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size."""
+    def push(self, image) -> FrameEstimate | None:
+        """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size (None: still
+        waiting for a frame with the subject's face, or one the calibration can start on)."""
         t0 = time.perf_counter()
-        image = resize_to(check_frames(image, self.camera)[0], self.working_camera)
+        full = check_frames(image, self.camera)[0]
+        work = resize_to(full, self.working_camera)
+        self.pushed += 1
+        if self.frontend is None or not self.frontend.ready:
+            if not self._start_frontend(full, work):
+                return None
+        return self._step(self.frontend.observe(work), t0)
+
+    def _start_frontend(self, full: np.ndarray, work: np.ndarray) -> bool:
+        """Search this frame for the face (learning the background first); learn the
+        subject where one is found."""
+        from .frontend import Frontend, FrontendError
+
         if self.frontend is None:
-            self._learn(image)
-        return self._step(self.frontend.observe(image), t0)
+            bg = self._background
+            if bg is not None:
+                bg = np.stack([resize_to(b, self.working_camera) for b in check_frames(bg, self.camera, "background")])
+            self.frontend = Frontend(self.config.frontend).learn_background(bg)
+        box = self.frontend.find_face(work, full_resolution=None if full is work else full)
+        if box is not None:
+            try:
+                self.frontend.learn_subject(work, box, index=self.pushed - 1)
+                return True
+            except FrontendError as e:  # too few skin or clothes pixels there: try the next frame
+                self._start_problem = str(e)
+        self._give_up_starting()
+        return False
+
+    def _give_up_starting(self) -> None:
+        """Raise when none of the first ``start_search_frames`` frames could start."""
+        n = self.config.start_search_frames
+        if self.pushed < n:
+            return
+        if self._start_problem is not None:
+            from .frontend import FrontendError
+
+            raise FrontendError(f"tracking could not start in the first {self.pushed} frames "
+                                f"(TrackerConfig.start_search_frames = {n}); the last problem: {self._start_problem}")
+        raise self.frontend.no_face_error(
+            f"the first {self.pushed} frames", "tracking starts on the first frame where the subject faces the camera "
+            f"(TrackerConfig.start_search_frames = {n}); check the lighting and that the face is in view and not too "
+            "small")
 
     def push_observation(self, observation: Observation) -> FrameEstimate:
         """Track one frame given as an observation at the working resolution."""
+        self.pushed += 1
         return self._step(observation, time.perf_counter())
 
-    def _step(self, observation, t0: float) -> FrameEstimate:
+    def _step(self, observation, t0: float) -> FrameEstimate | None:
         if self.state is None:
+            from .calibrate import CalibrationError
+
             initial_pose, shape = self._start
-            self.state = self.tracker.init(observation, camera=self.working_camera, initial_pose=initial_pose,
-                                           shape=shape)
+            try:
+                self.state = self.tracker.init(observation, camera=self.working_camera, initial_pose=initial_pose,
+                                               shape=shape)
+            except CalibrationError as e:  # no head in this frame's segmentation: try the next frame
+                if self.frontend is None or self.pushed >= self.config.start_search_frames:
+                    raise
+                self._start_problem = str(e)
+                return None
         self.state, est = self.tracker.step(self.state, observation)
         est = est._replace(seconds=time.perf_counter() - t0)
         self.estimates.append(est)
+        self.frame_index.append(self.pushed - 1)
         return est
 
     @property
@@ -240,7 +303,7 @@ class Session:
         shape = self.shape if self.shape is not None else np.ones((8, 3))
         config = dataclasses.replace(self.config, registration=self.config.resolved_registration())
         return Track.from_estimates(self.estimates, shape=shape, camera=self.camera, config=config,
-                                    calibration=self.calibration)
+                                    calibration=self.calibration, frame_index=self.frame_index)
 
 
 def track(

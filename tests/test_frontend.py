@@ -249,6 +249,22 @@ def test_skin_coloured_face_in_the_background_frames(scene, monkeypatch):
     Frontend().learn(bg, frames[0], face_box=toy_face_box())
 
 
+def test_a_wall_of_skin_like_colour_is_no_face_in_the_background(scene, monkeypatch):
+    """On a scene whose wall has the skin's colour, the cascade's detection there is a
+    skin-coloured box with as much skin around it: no person, no error (a skin-coloured
+    blob with little skin around it, as above, still is one)."""
+    bg, frames, _ = scene
+    skin = frames[0][20, 80]
+    warm = bg.copy()
+    warm[:, :40, 100:] = skin  # a wide skin-coloured wall in the top right
+    x, y, w, h = 120, 10, 16, 16
+    f0 = frames[0].copy()
+    f0[:40, 100:] = skin  # the same wall behind the subject
+    monkeypatch.setattr(fe_module, "detect_faces", lambda frame, cfg: [(x, y, w, h)] if np.array_equal(frame, warm[len(warm) // 2]) else [])
+    fe = Frontend().learn(warm, f0, face_box=toy_face_box())
+    assert fe.ready
+
+
 def test_detection_that_is_not_skin_coloured_is_skipped(scene, monkeypatch):
     bg, frames, _ = scene
     shirt = (64, 52, 24, 24)  # on the foreground (the clothes), larger than the face

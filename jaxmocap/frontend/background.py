@@ -128,10 +128,20 @@ class GradientChromaModel:
         return np.exp(-0.5 * np.minimum(m_theta, m_c))
 
     def raw_foreground(self, frame: np.ndarray, f: FrameFeatures | None = None) -> np.ndarray:
+        cfg = self.config
         if f is None:
-            f = frame_features(frame, self.config)
+            f = frame_features(frame, cfg)
         m_theta, m_c = self.mahalanobis_sq(f)
-        return cv2.min(m_theta, m_c) > self.config.mahalanobis_sq(self.config.background_threshold)
+        return cv2.min(m_theta, m_c) > cfg.mahalanobis_sq(cfg.background_threshold)
+
+    def new_edges(self, f: FrameFeatures) -> np.ndarray:
+        """Thin edges (Canny on the frame's Deriche gradient, hysteresis at half and all
+        of ``new_edge_gradient``) where the empty scene was flat (mean gradient below
+        ``min_gradient``): an outline where there was none, bool (H, W)."""
+        from .edges import gradient_edges
+
+        g = self.config.new_edge_gradient
+        return gradient_edges(f.gx, f.gy, 0.5 * g, g) & (self.mean_magnitude < self.config.min_gradient)
 
 
 class RgbDifferenceModel:

@@ -55,13 +55,69 @@ def skin_prior_fraction(frame_bgr: np.ndarray, box: Box, config: FrontendConfig)
     x, y, w, h = clip_box(box, frame_bgr.shape[:2])
     if w * h == 0:
         return 0.0
-    hsv = cv2.cvtColor(np.ascontiguousarray(frame_bgr[y : y + h, x : x + w]), cv2.COLOR_BGR2HSV).reshape(-1, 3)
-    hue, sat, val = (hsv[:, i].astype(np.int32) for i in range(3))
+    return float(skin_prior_mask(frame_bgr[y : y + h, x : x + w], config).mean())
+
+
+def skin_prior_mask(frame_bgr: np.ndarray, config: FrontendConfig) -> np.ndarray:
+    """Boolean (H, W): the pixels that pass the generic HSV skin prior."""
+    hsv = cv2.cvtColor(np.ascontiguousarray(frame_bgr), cv2.COLOR_BGR2HSV)
+    hue, sat, val = (hsv[..., i].astype(np.int32) for i in range(3))
     h0, h1 = config.skin_prior_hue
     in_hue = ((hue >= h0) | (hue <= h1)) if h0 > h1 else ((hue >= h0) & (hue <= h1))
     s0, s1 = config.skin_prior_saturation
-    ok = in_hue & (sat >= s0) & (sat <= s1) & (val >= config.skin_prior_min_value)
-    return float(ok.mean())
+    return in_hue & (sat >= s0) & (sat <= s1) & (val >= config.skin_prior_min_value)
+
+
+def silhouette_head_box(foreground: np.ndarray, frame_bgr: np.ndarray, config: FrontendConfig) -> Box | None:
+    """The face found without the face detector: the skin at the top of the silhouette.
+
+    The largest foreground component's vertical axis is the median column of its lower
+    half (the trunk); the head is its run of pixels through that axis from the top down
+    to where the run widens past ``1.8`` times the head's width (the shoulders); the face
+    is the bounding box of the head's pixels that pass the generic skin prior, if they
+    cover a quarter of the head at least.  For an upright subject whose face the Haar
+    cascade misses (turned a little away, dark skin, a small face); None where the top
+    of the silhouette is no head (nothing there, hands above the head, no skin)."""
+    fg = np.asarray(foreground, bool)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(fg.astype(np.uint8), connectivity=8)
+    if n < 2:
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    comp = lab == k
+    x0, y0, w, h = (int(v) for v in stats[k, :4])
+    if h < 12 or w < 4:
+        return None
+    ys, xs = np.nonzero(comp[y0 + h // 2:y0 + h])
+    axis = int(np.median(xs)) if len(xs) else x0 + w // 2
+    widths, spans = [], []
+    for r in range(y0, y0 + h):
+        row = comp[r]
+        near = np.flatnonzero(row[max(axis - 1, 0):axis + 2])
+        if not near.size:
+            if widths:
+                break  # the run through the axis ended (a gap below the head)
+            continue
+        c = max(axis - 1, 0) + int(near[0])
+        gaps_left, gaps_right = np.flatnonzero(~row[:c + 1]), np.flatnonzero(~row[c:])
+        left = int(gaps_left[-1]) + 1 if gaps_left.size else 0
+        right = c + int(gaps_right[0]) if gaps_right.size else row.size
+        widths.append(right - left)
+        spans.append((left, right))
+        head_w = float(np.median(widths[: max(3, len(widths) // 2)]))
+        if len(widths) > 4 and widths[-1] > 1.8 * head_w:  # the shoulders
+            widths.pop(), spans.pop()
+            break
+    if len(widths) < 4:
+        return None
+    top = next(r for r in range(y0, y0 + h) if comp[r, max(axis - 1, 0):axis + 2].any())
+    rows = slice(top, top + len(widths))
+    cols = slice(min(a for a, _ in spans), max(b for _, b in spans))
+    skin = skin_prior_mask(frame_bgr, config)[rows, cols] & comp[rows, cols]
+    if skin.sum() < max(8, 0.25 * comp[rows, cols].sum()):
+        return None
+    sy, sx = np.nonzero(skin)
+    bx, by = cols.start + int(sx.min()), rows.start + int(sy.min())
+    return (bx, by, int(sx.max() - sx.min()) + 1, int(sy.max() - sy.min()) + 1)
 
 
 def clip_box(box: Box, shape: tuple[int, int]) -> Box:

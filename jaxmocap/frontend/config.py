@@ -77,6 +77,22 @@ class FrontendConfig:
       0.43 / 0.64 / 0.94 / 0.99 and a recall before it of 0.94 / 0.92 / 0.90 / 0.89
       (the script prints this sweep).
 
+      New edges (not in the thesis): where the empty scene is flat, orientation gives no
+      evidence and chrominance alone decides, so a skin-coloured face in front of a wall
+      of skin-like colour, or a grey shirt in front of a grey wall, vanishes.  Thin edges
+      (Canny on the frame's Deriche gradient, hysteresis at half and all of
+      ``new_edge_gradient``, grey levels / px) where the empty scene's mean gradient is
+      below ``min_gradient``, and more than 2 px from the foreground found already (they
+      recover a part the model lost; next to the foreground they would glue an arm to
+      the trunk; the face search without the detector takes them all, so that a head's
+      outline joins the trunk), are added to the opened foreground before it is closed
+      (0: off).
+      Chosen on the development set's validation clips
+      (``experiments/background_edges.py``, foreground IoU at 160x120: 0.761 off, 0.797
+      at 3, 0.792 at 5; the GRETA-style four 0.907 off, 0.917 at 3; the sunlight
+      sequence's precision / recall before the change 0.996 / 0.927 off, 0.994 / 0.936
+      at 3, after it 0.931 / 0.954 off, 0.900 / 0.958 at 3: the sunlit patch's outline).
+
       ``rgb_threshold`` (levels, largest channel difference) for the naive method.
       ``mog2_*``: OpenCV's MOG2 settings (its defaults for history, variance threshold
       and shadow detection; shadows count as background) and the learning rate used in
@@ -97,7 +113,11 @@ class FrontendConfig:
       Vezhnevets et al. 2003: hue in the wrap-around interval ``skin_prior_hue`` =
       330..50 degrees, saturation in ``skin_prior_saturation``, value at least
       ``skin_prior_min_value``; with 3 neighbours the cascade also fires on shirts and
-      wooden furniture); 0 switches the prior off.
+      wooden furniture); 0 switches the prior off.  After ``silhouette_face_after``
+      frames searched without a detection (1 s at 25 fps), the skin at the top of the
+      silhouette is taken for the face where the cascade finds none (the cascade
+      missed the avatar's face in the first 75 frames of 16 of the development set's 36
+      clips: a face turned a little away, dark skin, a small face).
 
       The skin sample is the foreground pixels of the central ``skin_box`` fraction
       (width, height) of the face box; the clothes sample the foreground pixels of
@@ -130,7 +150,9 @@ class FrontendConfig:
       With ``check_background`` learning fails with :class:`BackgroundNotEmptyError`
       when more than ``motion_fraction`` of the pixels have a temporal grey standard
       deviation above ``motion_std`` (someone moving), when a skin-coloured face (by
-      the learned skin model) is detected in the middle background frame, or when less
+      the learned skin model: skin in the face's box and less than half as much around
+      it, so that a wall or wood of skin-like colour, on which the cascade also fires,
+      is no face) is detected in the middle background frame, or when less
       than ``min_face_foreground`` of the face's skin box differs from the background
       (someone standing still in the background frames).
     """
@@ -143,6 +165,7 @@ class FrontendConfig:
     max_orientation_std_rad: float = 0.5
     min_chroma_std: float = 4.0
     background_threshold: float = 0.01
+    new_edge_gradient: float = 3.0
     rgb_threshold: float = 30.0
     mog2_history: int = 500
     mog2_var_threshold: float = 16.0
@@ -155,6 +178,7 @@ class FrontendConfig:
     face_scale_factor: float = 1.1
     face_min_neighbors: int = 3
     face_min_skin_fraction: float = 0.3
+    silhouette_face_after: int = 25
     skin_prior_hue: tuple[int, int] = (165, 25)
     skin_prior_saturation: tuple[int, int] = (25, 230)
     skin_prior_min_value: int = 40
@@ -191,6 +215,12 @@ class FrontendConfig:
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"FrontendConfig.{name} must be positive, got {v}")
+        if not (self.new_edge_gradient == 0 or self.new_edge_gradient >= self.min_gradient):
+            raise ValueError(f"new_edge_gradient must be 0 (off) or at least min_gradient ({self.min_gradient}), got "
+                             f"{self.new_edge_gradient!r}")
+        if int(self.silhouette_face_after) != self.silhouette_face_after or self.silhouette_face_after < 0:
+            raise ValueError(f"silhouette_face_after must be a whole number of frames >= 0, got "
+                             f"{self.silhouette_face_after!r}")
         if not 0 <= self.face_min_skin_fraction <= 1 or not 0 <= self.min_face_foreground <= 1:
             raise ValueError("face_min_skin_fraction and min_face_foreground are fractions in [0, 1]")
         for name in ("background_threshold", "skin_threshold", "clothes_threshold"):

@@ -27,12 +27,16 @@ from .colour import (
     clip_box,
     clothes_sample_box,
     detect_faces,
+    silhouette_head_box,
     skin_prior_fraction,
     skin_sample_box,
 )
 from .config import BackgroundNotEmptyError, FrontendConfig, FrontendError, NoFaceFoundError
 from .edges import distance_map, silhouette_edges
 from .segment import colour_table, compose_labels, skin_and_clothes, skin_and_clothes_from_table
+
+
+_NEAR_KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
 
 
 def _iou(a: Box, b: Box) -> float:
@@ -106,6 +110,30 @@ def check_background_frames(frames) -> np.ndarray:
 
 
 @dataclasses.dataclass
+class _Background:
+    model: BackgroundModel
+    shape: tuple[int, int]
+    middle: np.ndarray  # the middle background frame
+    faces: list  # faces the detector found in it
+
+
+@dataclasses.dataclass
+class _FaceSearch:
+    frames: int = 0
+    rejected: list = dataclasses.field(default_factory=list)
+    in_background: list = dataclasses.field(default_factory=list)
+    source: str | None = None
+    not_skin: list = dataclasses.field(default_factory=list)
+
+
+def _scaled_boxes(boxes, big: np.ndarray, small: np.ndarray) -> list[Box]:
+    """Boxes in ``big``'s pixels as boxes in ``small``'s (the same frame resized)."""
+    sx, sy = small.shape[1] / big.shape[1], small.shape[0] / big.shape[0]
+    return [(int(round(x * sx)), int(round(y * sy)), max(1, int(round(w * sx))), max(1, int(round(h * sy))))
+            for x, y, w, h in boxes]
+
+
+@dataclasses.dataclass
 class _Learned:
     background: BackgroundModel
     skin: HSGaussian
@@ -136,6 +164,8 @@ class Frontend:
         if not isinstance(config, FrontendConfig):
             raise TypeError(f"config must be a FrontendConfig, got {type(config).__name__}")
         self.config = config
+        self._bg: _Background | None = None
+        self._search = _FaceSearch()
         self._learned: _Learned | None = None
         self._head: Ellipse | None = None
 
@@ -148,30 +178,126 @@ class Frontend:
         *,
         next_frames: Iterable[np.ndarray] = (),
     ) -> "Frontend":
+        """Learn the background model, find the face (in ``first_frame`` or, failing
+        that, in ``next_frames`` in order; or take ``face_box``) and fit the skin and
+        clothes models in that frame: :meth:`learn_background`, :meth:`find_face`,
+        :meth:`learn_subject` in one call."""
+        self.learn_background(background_frames)
+        shape = self._bg.shape
+        first = check_frame(first_frame, "first_frame", shape)
+        if face_box is not None:
+            self._search.source = "given"
+            return self.learn_subject(first, face_box)
+        frames = [first] + [check_frame(f, f"next_frames[{i}]", shape) for i, f in enumerate(next_frames)]
+        for fr in frames:
+            box = self.find_face(fr)
+            if box is not None:
+                return self.learn_subject(fr, box, index=self._search.frames - 1)
+        raise self.no_face_error(f"{len(frames)} frame(s) (first_frame and {len(frames) - 1} of next_frames)",
+                                 "pass more frames as next_frames=..., or pass the face yourself as face_box=(x, y, "
+                                 "w, h) (pixels of first_frame)")
+
+    def learn_background(self, background_frames) -> "Frontend":
+        """Fit the background model to frames of the empty scene (checked to be still)
+        and forget any earlier subject; then :meth:`find_face` / :meth:`learn_subject`."""
         cfg = self.config
         bg_frames = check_background_frames(background_frames)
-        shape = bg_frames.shape[1:3]
-        first = check_frame(first_frame, "first_frame", shape)
         if cfg.check_background:
             self._check_background_still(bg_frames)
         bg = make_background_model(cfg)
         bg.learn(bg_frames)
-        bg_faces = detect_faces(bg_frames[len(bg_frames) // 2], cfg) if cfg.check_background else []
-        user_box = face_box is not None
-        if user_box:
-            face_box = self._check_face_box(face_box, shape)
-            frame, index = first, 0
-            foreground = self._foreground(bg, frame, frame_features(frame, cfg))
-            frac = self._face_foreground_fraction(face_box, foreground)
-            if cfg.check_background and frac < cfg.min_face_foreground:
-                raise BackgroundNotEmptyError(
-                    f"only {frac:.0%} of the face box {face_box} differs from the background model (at least "
-                    f"{cfg.min_face_foreground:.0%} expected): the person was probably already in the 'empty' "
-                    "background frames (record them without the person), or the face_box is not on the face"
-                )
-        else:
-            face_box, frame, index, foreground = self._find_face(bg, first, next_frames, shape, bg_faces)
+        middle = bg_frames[len(bg_frames) // 2]
+        faces = detect_faces(middle, cfg) if cfg.check_background else []
+        self._bg = _Background(bg, tuple(bg_frames.shape[1:3]), middle, faces)
+        self._search = _FaceSearch()
+        self._learned = None
+        self._head = None
+        return self
 
+    def find_face(self, frame, *, full_resolution=None) -> Box | None:
+        """The largest face detected in ``frame`` that lies on the foreground and is
+        skin-coloured (a generic prior), in ``frame``'s pixels, or None.  With
+        ``full_resolution`` (the same frame before it was downsampled to ``frame``'s
+        size) the detector runs on that, where a face has more pixels.  Detections on
+        what the background model calls background are false detections on a busy
+        background, a face on a poster, or a person who was already in the background
+        frames (if such a one is also a face in the background frames and no face is
+        found at all, :meth:`no_face_error` says so).  After
+        ``config.silhouette_face_after`` frames without one, the skin at the top of the
+        silhouette is taken for the face where the detector finds none
+        (:func:`~jaxmocap.frontend.colour.silhouette_head_box`); :attr:`face_source` says
+        which found it."""
+        cfg = self.config
+        B = self._background_learned()
+        fr = check_frame(frame, "frame", B.shape)
+        self._search.frames += 1
+        faces = detect_faces(fr, cfg) if full_resolution is None else _scaled_boxes(
+            detect_faces(check_frame(full_resolution, "full_resolution"), cfg), full_resolution, fr)
+        late = self._search.frames > cfg.silhouette_face_after
+        if not faces and not late:
+            return None
+        foreground = self._foreground(B.model, fr, frame_features(fr, cfg))
+        box = self._detected_face(fr, faces, foreground)
+        self._search.source = "detector"
+        if box is None and late:  # every new edge: the head's outline joined to the trunk
+            box = silhouette_head_box(self._foreground(B.model, fr, None, near_too=True), fr, cfg)
+            self._search.source = "silhouette"
+        return box
+
+    @property
+    def face_source(self) -> str | None:
+        """What found the face the subject was learned from: "detector" (the Haar
+        cascade), "silhouette" (the skin at the top of the silhouette) or "given"."""
+        return self._search.source if self._learned is not None else None
+
+    def _detected_face(self, fr, faces, foreground) -> Box | None:
+        """The largest detection on the foreground that is skin-coloured, or None."""
+        cfg = self.config
+        B = self._bg
+        for box in faces:
+            if self._face_foreground_fraction(box, foreground) < cfg.min_face_foreground:
+                self._search.rejected.append(box)
+                self._search.in_background += [(box, b) for b in B.faces if _iou(box, b) > 0.5]
+            elif skin_prior_fraction(fr, skin_sample_box(box, cfg), cfg) < cfg.face_min_skin_fraction:
+                self._search.not_skin.append(box)
+            else:
+                return box
+        return None
+
+    def no_face_error(self, searched: str, what_to_do: str) -> FrontendError:
+        """The error when :meth:`find_face` found nothing in ``searched``:
+        :class:`BackgroundNotEmptyError` when a rejected face was also in the background
+        frames, else :class:`NoFaceFoundError`."""
+        S = self._search
+        if S.in_background:
+            box, b = S.in_background[0]
+            return BackgroundNotEmptyError(
+                f"the face detected at (x, y, w, h) = {box} is also in the 'empty' background frames (at {b}) and "
+                "matches the background model: the person was already in the background frames; record them "
+                "without the person")
+        extra = (f" ({len(S.rejected)} detection(s) lay on the background, e.g. {S.rejected[0]}: false detections, or "
+                 "a person standing still in the 'empty' background frames)" if S.rejected else "")
+        if S.not_skin:
+            extra += f" ({len(S.not_skin)} detection(s) on the foreground were not skin-coloured, e.g. {S.not_skin[0]})"
+        return NoFaceFoundError(f"no face found by the Haar face detector in {searched}{extra}; the subject should "
+                                f"face the camera in one of them; {what_to_do}")
+
+    def learn_subject(self, frame, face_box: Box, *, index: int = 0) -> "Frontend":
+        """Fit the skin and clothes models and the head ellipse in ``frame`` whose face is
+        at ``face_box`` (after :meth:`learn_background`); ``index``: which frame it was."""
+        cfg = self.config
+        B = self._background_learned()
+        shape = B.shape
+        frame = check_frame(frame, "frame", shape)
+        face_box = self._check_face_box(face_box, shape)
+        foreground = self._foreground(B.model, frame, frame_features(frame, cfg))
+        frac = self._face_foreground_fraction(face_box, foreground)
+        if cfg.check_background and frac < cfg.min_face_foreground:
+            raise BackgroundNotEmptyError(
+                f"only {frac:.0%} of the face box {face_box} differs from the background model (at least "
+                f"{cfg.min_face_foreground:.0%} expected): the person was probably already in the 'empty' "
+                "background frames (record them without the person), or the face_box is not on the face"
+            )
         hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
         in_skin_box = box_mask(clip_box(skin_sample_box(face_box, cfg), shape), shape)
         skin = HSGaussian.fit(
@@ -186,22 +312,39 @@ class Frontend:
         )
         skin_mask, _ = skin_and_clothes(hsv, foreground, skin, clothes, cfg)
         head = Ellipse.of_inertia(skin_mask & box_mask(face_box, shape)).scaled(cfg.head_ellipse_scale)
-        # A detected face in the empty scene is a person only if it is skin-coloured
-        # (the Haar cascade also fires on busy textures).
-        bg_skin_m2 = skin.mahalanobis_sq(cv2.cvtColor(bg_frames[len(bg_frames) // 2], cv2.COLOR_BGR2HSV))
-        for box in bg_faces:
+        self._check_background_faces(skin)
+        self._learned = _Learned(B.model, skin, clothes, head, colour_table(skin, clothes, cfg),
+                                 tuple(int(v) for v in face_box), int(index), tuple(shape))
+        self._head = head
+        return self
+
+    def _background_learned(self) -> "_Background":
+        if getattr(self, "_bg", None) is None:
+            raise FrontendError("call Frontend.learn_background(background_frames) (or learn) first")
+        return self._bg
+
+    def _check_background_faces(self, skin: HSGaussian) -> None:
+        """A face detected in the empty scene is a person only if it is a skin-coloured
+        blob: skin (by the subject's skin model) inside the box, and clearly less of it
+        around the box (the Haar cascade also fires on busy textures, and on a wall or
+        wood of skin-like colour the surroundings are as 'skin' as the box)."""
+        cfg = self.config
+        B = self._bg
+        shape = B.shape
+        m2 = skin.mahalanobis_sq(cv2.cvtColor(B.middle, cv2.COLOR_BGR2HSV)) < cfg.mahalanobis_sq(cfg.skin_threshold)
+        for box in B.faces:
             inside = box_mask(clip_box(skin_sample_box(box, cfg), shape), shape)
-            p = bg_skin_m2
-            skin_frac = float((p[inside] < cfg.mahalanobis_sq(cfg.skin_threshold)).mean()) if inside.any() else 0.0
-            if skin_frac >= cfg.min_face_foreground:
+            x, y, w, h = box
+            around = box_mask(clip_box((x - w // 2, y - h // 2, 2 * w, 2 * h), shape), shape) & \
+                ~box_mask(clip_box(box, shape), shape)
+            skin_in = float(m2[inside].mean()) if inside.any() else 0.0
+            skin_around = float(m2[around].mean()) if around.any() else 0.0
+            if skin_in >= cfg.min_face_foreground and skin_around < 0.5 * skin_in:
                 raise BackgroundNotEmptyError(
                     f"a skin-coloured face was detected at (x, y, w, h) = {box} in the background frames: they must "
                     "show the empty scene; record them without the person (for a face on a poster, set "
                     "FrontendConfig(check_background=False))"
                 )
-        self._learned = _Learned(bg, skin, clothes, head, colour_table(skin, clothes, cfg), tuple(int(v) for v in face_box), index, tuple(shape))
-        self._head = head
-        return self
 
     def _check_background_still(self, frames: np.ndarray) -> None:
         cfg = self.config
@@ -221,47 +364,6 @@ class Frontend:
         inside = box_mask(clip_box(skin_sample_box(box, self.config), foreground.shape), foreground.shape)
         return float(foreground[inside].mean()) if inside.any() else 0.0
 
-    def _find_face(self, bg, first, next_frames, shape, bg_faces):
-        """The largest detected face lying on the foreground and skin-coloured (generic
-        prior), in the first frame where there is one.  Detections on what the background model calls background are
-        false detections on a busy background, a face on a poster, or a person who was
-        already in the background frames (if the detector also fires there)."""
-        cfg = self.config
-        n, rejected, not_skin = 0, [], []
-        for i, fr in enumerate([first, *next_frames]):
-            fr = check_frame(fr, "first_frame" if i == 0 else f"next_frames[{i - 1}]", shape)
-            n += 1
-            faces = detect_faces(fr, cfg)
-            if not faces:
-                continue
-            foreground = self._foreground(bg, fr, frame_features(fr, cfg))
-            for box in faces:
-                if self._face_foreground_fraction(box, foreground) < cfg.min_face_foreground:
-                    rejected.append(box)
-                elif skin_prior_fraction(fr, skin_sample_box(box, cfg), cfg) < cfg.face_min_skin_fraction:
-                    not_skin.append(box)
-                else:
-                    return box, fr, i, foreground
-        for box in rejected:
-            for b in bg_faces:
-                if _iou(box, b) > 0.5:
-                    raise BackgroundNotEmptyError(
-                        f"the face detected at (x, y, w, h) = {box} is also in the 'empty' background frames "
-                        f"(at {b}) and matches the background model: the person was already in the background "
-                        "frames; record them without the person"
-                    )
-        extra = (
-            f" ({len(rejected)} detection(s) lay on the background, e.g. {rejected[0]}: false detections, or a "
-            "person standing still in the 'empty' background frames)" if rejected else ""
-        )
-        if not_skin:
-            extra += f" ({len(not_skin)} detection(s) on the foreground were not skin-coloured, e.g. {not_skin[0]})"
-        raise NoFaceFoundError(
-            f"no face found by the Haar face detector in {n} frame(s) (first_frame and {n - 1} of next_frames){extra}; "
-            "the subject should face the camera in one of them; pass more frames as next_frames=..., or pass the "
-            "face yourself as face_box=(x, y, w, h) (pixels of first_frame)"
-        )
-
     @staticmethod
     def _check_face_box(face_box, shape) -> Box:
         try:
@@ -274,6 +376,15 @@ class Frontend:
 
     # ------------------------------------------------------------------ per frame
     @property
+    def ready(self) -> bool:
+        """Whether the background and the subject are learned (``observe`` works)."""
+        return self._learned is not None
+
+    @property
+    def background_learned(self) -> bool:
+        return self._bg is not None
+
+    @property
     def learned(self) -> _Learned:
         if self._learned is None:
             raise FrontendError("call Frontend.learn(background_frames, first_frame) before observing frames")
@@ -285,16 +396,29 @@ class Frontend:
         self.learned
         return self._head
 
-    def _foreground(self, bg: BackgroundModel, frame: np.ndarray, f: FrameFeatures | None) -> np.ndarray:
+    def _foreground(self, bg: BackgroundModel, frame: np.ndarray, f: FrameFeatures | None,
+                    near_too: bool = False) -> np.ndarray:
+        """The background model's foreground, opened; with ``new_edge_gradient`` the
+        new edges on what was flat added (:meth:`GradientChromaModel.new_edges`), those
+        next to the foreground found already only with ``near_too``; closed."""
         cfg = self.config
         w = frame.shape[1]
-        return open_close(bg.raw_foreground(frame, f), cfg.scaled_px(cfg.open_px, w), cfg.scaled_px(cfg.close_px, w))
+        raw = bg.raw_foreground(frame, f)
+        fg = open_close(raw, cfg.scaled_px(cfg.open_px, w), 0)
+        if cfg.new_edge_gradient > 0 and hasattr(bg, "new_edges"):
+            edges = bg.new_edges(f if f is not None else frame_features(frame, cfg))
+            if not near_too:  # they recover a part the model lost (a head before a wall of its
+                # colour); next to the foreground they would glue an arm to the trunk
+                edges &= ~(cv2.dilate(fg.astype(np.uint8), _NEAR_KERNEL) > 0)
+            fg |= edges
+        return open_close(fg, 0, cfg.scaled_px(cfg.close_px, w))
 
     def foreground(self, frame) -> np.ndarray:
-        """The silhouette (after opening and closing), bool (H, W)."""
-        L = self.learned
-        frame = check_frame(frame, shape=L.shape)
-        return self._foreground(L.background, frame, None)  # features only where the method needs them
+        """The silhouette (after opening and closing), bool (H, W); needs only the
+        background (:meth:`learn_background`)."""
+        B = self._background_learned()
+        frame = check_frame(frame, shape=B.shape)
+        return self._foreground(B.model, frame, None)  # features only where the method needs them
 
     def process(self, frame) -> FrontendResult:
         """One frame -> labels, silhouette, edges and distance map (NumPy)."""

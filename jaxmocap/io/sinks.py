@@ -287,6 +287,12 @@ def track_source(source: Source, session: Session, sinks: Sequence[Sink] = (), *
                 for frame in source.frames():
                     at = frame.index
                     est = session.push(frame.image)
+                    if est is None:  # no face yet: tracking starts on the first frame that shows one
+                        at = None
+                        if bar is not None:
+                            bar.set_postfix({"waiting": "for a face"}, refresh=False)
+                            bar.update(1)
+                        continue
                     indices.append(frame.index)
                     times.append(float(frame.time_s))
                     for s in sinks:

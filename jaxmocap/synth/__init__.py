@@ -128,38 +128,15 @@ def make_sequence(
         if not 1 <= int(first_frames) <= n_frames:
             raise ValueError(f"first_frames must be in 1..{n_frames}, got {first_frames}")
         angles, translation = angles[: int(first_frames)], translation[: int(first_frames)]
-    n_out = len(angles)
-    kin = _kinematics_batch(angles, translation, proportions)
-    R_seg = np.asarray(kin.R_cam_segment, np.float64)
-    t_seg = np.asarray(kin.t_cam_segment_mm, np.float64)
-    joints = np.asarray(kin.joints_cam_mm, np.float64)
-
     s = int(settings.supersample)
-    mesh = build_avatar_mesh(subject, settings)
     bg_hr = room_background(width * s, height * s, seed)
     lighting = Lighting()
     lit_after = sunlit(lighting) if change is not None else None
     bg_hr_after = sunlit_background(bg_hr, seed) if change is not None else None
-
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, GESTURES.index(gesture), 0x0153])
-    sigma = float(settings.noise_sigma)
-
-    def finish(img):
-        if sigma > 0:
-            img = img + rng.normal(0.0, sigma, img.shape).astype(np.float32)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
-
-    bg_lr = bg_hr if s == 1 else _downsample(bg_hr, width, height)
-    background = np.stack([finish(bg_lr) for _ in range(n_background)]) if n_background else \
-        np.zeros((0, height, width, 3), np.uint8)
-    frames = np.empty((n_out, height, width, 3), np.uint8)
-    class_maps = np.empty((n_out, height, width), np.uint8)
-    for i in range(n_out):
-        after = change is not None and i >= change
-        r = render_frame(mesh, subject, R_seg[i], t_seg[i], camera, bg_hr_after if after else bg_hr,
-                         lit_after if after else lighting, settings)
-        frames[i] = finish(r.image_bgr)
-        class_maps[i] = r.class_map
+    frames, background, class_maps, joints, n_triangles = render_motion(
+        angles, translation, camera=camera, subject=subject, background_hr=bg_hr, settings=settings, rng=rng,
+        n_background=n_background, lighting=lighting, change=(change, bg_hr_after, lit_after))
 
     name = gesture if change is None else f"{gesture}_illumination"
     meta = dict(
@@ -175,7 +152,7 @@ def make_sequence(
         camera=camera.to_dict(),
         hfov_deg=HFOV_DEG,
         avatar=subject.to_dict(),
-        renderer=dict(dataclasses.asdict(settings), n_triangles=mesh.n_faces, rasterizer="numpy z-buffer",
+        renderer=dict(dataclasses.asdict(settings), n_triangles=n_triangles, rasterizer="numpy z-buffer",
                       shading="lambert + blinn-phong, per-pixel normals"),
         illumination=dict(
             before=lighting.to_dict(),
@@ -190,11 +167,89 @@ def make_sequence(
                     class_maps=class_maps, meta=meta)
 
 
+def motion_sequence(angles, translation, *, fps: float, width: int = 320, height: int = 240,
+                    subject: AvatarSubject | None = None, background: str = "room", seed: int = 0,
+                    n_background: int = N_BACKGROUND, settings: RenderSettings | None = None, name: str = "motion",
+                    meta: dict | None = None) -> Sequence:
+    """A sequence of any motion (angles (T, 20) rad inside Table 2-1, root translation
+    (T, 3) mm in the camera frame of a ``width`` x ``height`` camera with the synthetic
+    camera's field of view) played by ``subject`` in front of a ``background`` scene
+    (:data:`jaxmocap.synth.scenes.STYLES`), with its ground truth, as
+    :func:`make_sequence` renders the gestures."""
+    from .scenes import scene_background
+
+    t_start = time.perf_counter()
+    angles = validate_angles(angles, f"{name} motion")
+    translation = np.asarray(translation, np.float64)
+    if angles.ndim != 2 or translation.shape != (len(angles), 3) or not np.isfinite(translation).all():
+        raise ValueError(f"{name}: expected angles (T, 20) and finite translations (T, 3), got {angles.shape} and "
+                         f"{translation.shape}")
+    subject = AvatarSubject() if subject is None else subject
+    settings = RenderSettings() if settings is None else settings
+    camera = Camera.from_fov(int(width), int(height), HFOV_DEG)
+    s = int(settings.supersample)
+    bg_hr = scene_background(camera.width * s, camera.height * s, seed, background)
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xB7B])
+    frames, bg, class_maps, joints, n_triangles = render_motion(
+        angles, translation, camera=camera, subject=subject, background_hr=bg_hr, settings=settings, rng=rng,
+        n_background=n_background)
+    meta = dict(name=name, seed=int(seed), generator="jaxmocap.synth.motion_sequence", fps=float(fps),
+                n_frames=len(angles), n_background=int(n_background), background=background,
+                distance_mm=float(translation[0, 2]), camera=camera.to_dict(), hfov_deg=HFOV_DEG,
+                avatar=subject.to_dict(), renderer=dict(dataclasses.asdict(settings), n_triangles=n_triangles),
+                seconds=round(time.perf_counter() - t_start, 3), **(meta or {}))
+    return Sequence(frames=frames, background=bg, camera=camera, fps=float(fps), angles=angles,
+                    translation=translation, joints=joints, joint_names=tuple(JOINT_NAMES), class_maps=class_maps,
+                    meta=meta)
+
+
+def render_motion(angles, translation, *, camera: Camera, subject: AvatarSubject, background_hr: np.ndarray,
+                  settings: RenderSettings, rng: np.random.Generator, n_background: int = N_BACKGROUND,
+                  lighting: Lighting | None = None, change=(None, None, None)):
+    """Render a motion (angles (T, 20) rad, root translation (T, 3) camera mm) played by
+    ``subject`` in front of ``background_hr`` (float BGR at ``settings.supersample``
+    times the camera's size), with Gaussian sensor noise drawn from ``rng``.  ``change``:
+    (frame, background, lighting) from which the scene is lit otherwise (or Nones).
+
+    Returns (frames (T, H, W, 3) uint8, background (n_background, H, W, 3) uint8, true
+    class maps (T, H, W) uint8, joints (T, 9, 3) camera mm, the mesh's triangle count)."""
+    width, height = camera.width, camera.height
+    proportions = subject.proportions_mm()
+    lighting = Lighting() if lighting is None else lighting
+    k_change, bg_after, lit_after = change
+    kin = _kinematics_batch(np.asarray(angles, np.float32), np.asarray(translation, np.float32), proportions)
+    R_seg = np.asarray(kin.R_cam_segment, np.float64)
+    t_seg = np.asarray(kin.t_cam_segment_mm, np.float64)
+    joints = np.asarray(kin.joints_cam_mm, np.float64)
+    s = int(settings.supersample)
+    mesh = build_avatar_mesh(subject, settings)
+    sigma = float(settings.noise_sigma)
+
+    def finish(img):
+        if sigma > 0:
+            img = img + rng.normal(0.0, sigma, img.shape).astype(np.float32)
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+    bg_lr = background_hr if s == 1 else _downsample(background_hr, width, height)
+    background = np.stack([finish(bg_lr) for _ in range(n_background)]) if n_background else \
+        np.zeros((0, height, width, 3), np.uint8)
+    n_out = len(R_seg)
+    frames = np.empty((n_out, height, width, 3), np.uint8)
+    class_maps = np.empty((n_out, height, width), np.uint8)
+    for i in range(n_out):
+        after = k_change is not None and i >= k_change
+        r = render_frame(mesh, subject, R_seg[i], t_seg[i], camera, bg_after if after else background_hr,
+                         lit_after if after else lighting, settings)
+        frames[i] = finish(r.image_bgr)
+        class_maps[i] = r.class_map
+    return frames, background, class_maps, joints, mesh.n_faces
+
+
 def _downsample(img_hr, width, height):
     return cv2.resize(img_hr, (width, height), interpolation=cv2.INTER_AREA)
 
 
 __all__ = [
     "GESTURES", "REFERENCE_FRAMES", "FPS", "AVATAR_PROPORTIONS", "AvatarSubject", "RenderSettings", "Lighting",
-    "make_sequence", "gesture_trajectory", "write_previews",
+    "make_sequence", "motion_sequence", "render_motion", "gesture_trajectory", "write_previews",
 ]

@@ -1,0 +1,336 @@
+"""The accuracy benchmark on real human motion: the trackers (and MediaPipe Pose beside
+them) on the development set (``experiments/make_devset.py``) and on the GRETA-style
+four, scored by :func:`jaxmocap.evaluate.motion_errors` (root-relative, absolute and 2-D
+errors of elbows and wrists, mistracked frames, jitter against the truth's, bone-length
+constancy), with the time per frame.
+
+    python experiments/accuracy.py [--devset data/devset] [--split test] [--trackers registration,particle]
+                                   [--peer mediapipe] [--frames N] [--out results/accuracy]
+
+Every tracker runs as a user would call it: ``jaxmocap.track(frames, camera=...,
+background=...)`` with its default settings, the first frame calibrated (no true pose
+given), the frames at their own size (320x240) and the working size 160x120.  A clip
+whose start fails (no face, the calibration) counts as a start failure.  Each run's
+result is written as it finishes (``OUT/runs/TRACKER/CLIP.json``) and a rerun skips the
+finished ones (``--force`` redoes them); the table (``OUT/accuracy.md``, ``.json``) and
+the plots of the error over time (``OUT/error_over_time.png``) are made from the stored
+results alone.
+
+``--peer mediapipe`` installs ``mediapipe==0.10.21`` into a virtual environment of its
+own (``--peer-venv``, default ``~/.cache/jaxmocap/mediapipe-0.10.21``; never a
+dependency of the package) and scores its 3-D world landmarks the same way (shoulder
+midpoints aligned; MediaPipe gives no camera-frame position, so no absolute error).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+GRETA = ("raising_arms", "joy", "exclaiming", "asking")
+MEDIAPIPE = "mediapipe==0.10.21"
+#: MediaPipe Pose landmark indices of the joints scored (the person's left and right)
+MP_JOINTS = {"l_shoulder": 11, "r_shoulder": 12, "l_elbow": 13, "r_elbow": 14, "l_wrist": 15, "r_wrist": 16}
+
+
+def tracker_configs(particles: int) -> dict:
+    import jaxmocap as jm
+    from jaxmocap.filter import ParticleFilterConfig
+
+    return {"registration": jm.TrackerConfig(progress=False),
+            "particle": jm.TrackerConfig(particle_filter=ParticleFilterConfig(n_particles=particles), progress=False)}
+
+
+def clips(args) -> list[dict]:
+    """The clips to run: the development set's (split, ``--clips``) and the GRETA four."""
+    out = []
+    if args.devset:
+        manifest = json.loads((Path(args.devset) / "manifest.json").read_text())
+        for e in manifest["clips"]:
+            if args.split in ("all", e["split"]):
+                out.append(dict(name=e["name"], path=str(Path(args.devset) / "clips" / f"{e['name']}.npz"),
+                                split=e["split"], content=e["content"], set="devset"))
+        if args.clips:
+            out = out[: args.clips]
+    if args.greta:
+        gdir = Path(args.out) / "greta"
+        gdir.mkdir(parents=True, exist_ok=True)
+        for g in GRETA:
+            p = gdir / f"{g}_320x240.npz"
+            if not p.exists():
+                import jaxmocap as jm
+                from jaxmocap.synth import make_sequence
+
+                jm.save_sequence(p, make_sequence(g, seed=0, width=320, height=240))
+            out.append(dict(name=f"greta_{g}", path=str(p), split="greta", content=g, set="greta"))
+    return out
+
+
+def _result_path(out: Path, tracker: str, clip: str) -> Path:
+    return out / "runs" / tracker / f"{clip}.json"
+
+
+def run_start(config, clip: dict) -> dict:
+    """Only the start of a clip: the frames pushed until the first estimate (the face
+    search, the calibration and one step), or the error that ended it."""
+    import jaxmocap as jm
+
+    seq = jm.load_sequence(clip["path"])
+    session = jm.Session(camera=seq.camera, background=seq.background, config=config)
+    row = dict(clip=clip["name"], split=clip["split"], content=clip["content"])
+    t0 = time.perf_counter()
+    try:
+        for frame in seq.frames:
+            if session.push(frame) is not None:
+                break
+    except Exception as e:
+        row.update(status="start_failed", error=f"{type(e).__name__}: {e}")
+    else:
+        k = session.frame_index[0] if session.frame_index else None
+        row.update(status="started" if k is not None else "start_failed", start_frame=k,
+                   face_source=session.frontend.face_source if session.frontend is not None else None)
+        if k is not None and session.calibration is not None:
+            row["depth_error"] = float(session.calibration["depth_mm"] / seq.translation[k, 2] - 1.0)
+            row["residual_final"] = session.calibration["residual_final"]
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+def run_tracker(name: str, config, clip: dict, frames: int | None) -> dict:
+    import jaxmocap as jm
+    from jaxmocap.evaluate import motion_errors
+
+    seq = jm.load_sequence(clip["path"])
+    T = seq.n_frames if frames is None else min(frames, seq.n_frames)
+    row = dict(tracker=name, clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
+    t0 = time.perf_counter()
+    try:
+        tr = jm.track(seq.frames[:T], camera=seq.camera, background=seq.background, config=config)
+        row["status"] = "complete"
+    except jm.TrackingError as e:
+        tr = e.partial
+        row["status"], row["error"] = "failed", str(e)
+    except Exception as e:  # the start failed: no face, the calibration, the background
+        row.update(status="start_failed", error=f"{type(e).__name__}: {e}", wall_s=time.perf_counter() - t0)
+        return row
+    row["wall_s"] = time.perf_counter() - t0
+    if tr is None or tr.n_frames == 0:
+        row["status"] = "start_failed"
+        return row
+    err = motion_errors(tr.joints, seq.joints[tr.frame_index], true_names=seq.joint_names, camera=seq.camera)
+    secs = tr.seconds[1:] if tr.n_frames > 1 else tr.seconds
+    row.update(err.summary_dict(), start_frame=int(tr.frame_index[0]), tracked_frames=tr.n_frames,
+               seconds_per_frame=float(np.median(secs)), fps=float(1.0 / np.median(secs)),
+               frame_index=tr.frame_index.tolist(), root_relative_per_frame=err.root_relative_mm.round(1).tolist(),
+               calibration_depth_error=None if tr.calibration is None else
+               float(tr.calibration["depth_mm"] / seq.translation[tr.frame_index[0], 2] - 1.0))
+    return row
+
+
+# --- MediaPipe --------------------------------------------------------------------------
+
+def mediapipe_python(venv: Path) -> Path:
+    """The Python of a venv with mediapipe 0.10.21 (made on first use)."""
+    py = venv / "bin" / "python"
+    if not py.exists():
+        print(f"installing {MEDIAPIPE} into {venv} (its own venv, not a dependency of jaxmocap)", flush=True)
+        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+        subprocess.run([str(py), "-m", "pip", "install", "-q", MEDIAPIPE], check=True)
+    return py
+
+
+def run_mediapipe(py: Path, todo: list[dict], out: Path, frames: int | None) -> list[dict]:
+    import jaxmocap as jm
+    from jaxmocap.body import EVAL_JOINTS
+    from jaxmocap.evaluate import motion_errors
+
+    tmp = out / "runs" / "mediapipe" / "landmarks.npz"
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    subprocess.run([str(py), str(HERE / "peers" / "mediapipe_pose.py"), str(tmp)] + [c["path"] for c in todo],
+                   check=True)
+    lm = np.load(tmp)
+    rows = []
+    names = tuple(MP_JOINTS)
+    for i, clip in enumerate(todo):
+        seq = jm.load_sequence(clip["path"])
+        T = seq.n_frames if frames is None else min(frames, seq.n_frames)
+        det = lm[f"{i}_detected"][:T]
+        row = dict(tracker="mediapipe", clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
+        if not det.any():
+            row.update(status="start_failed", error="MediaPipe found no pose in any frame")
+            rows.append(row)
+            continue
+        world = lm[f"{i}_world"][:T, list(MP_JOINTS.values())] * 1000.0
+        uv = lm[f"{i}_image"][:T][:, [{"l_elbow": 13, "l_wrist": 15, "r_elbow": 14, "r_wrist": 16}[j]
+                                      for j in EVAL_JOINTS]]
+        first = int(np.argmax(det))
+        for t in range(T):  # frames without a detection hold the last one (the first before it)
+            if not det[t]:
+                src = first if t < first else t - 1
+                world[t], uv[t] = world[src], uv[src]
+        err = motion_errors(world, seq.joints[:T], est_names=names, true_names=seq.joint_names, camera=seq.camera,
+                            est_uv_px=uv, absolute=False)
+        err.mistracked |= ~det
+        secs = lm[f"{i}_seconds"][:T]
+        row.update(status="complete", **err.summary_dict(), start_frame=first, tracked_frames=int(det.sum()),
+                   undetected_frames=int((~det).sum()), seconds_per_frame=float(np.median(secs[1:])),
+                   fps=float(1.0 / np.median(secs[1:])), frame_index=list(range(T)),
+                   root_relative_per_frame=err.root_relative_mm.round(1).tolist())
+        rows.append(row)
+    return rows
+
+
+# --- table and plots -----------------------------------------------------------------------
+
+def _fmt(v, nd=1):
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def table(results: list[dict]) -> tuple[str, dict]:
+    from jaxmocap.evaluate import summarise_clips
+
+    trackers = sorted({r["tracker"] for r in results}, key=lambda t: ("registration", "particle", "mediapipe").index(t)
+                      if t in ("registration", "particle", "mediapipe") else 9)
+    overall = {}
+    lines = ["| set | tracker | clips | start failures | root-relative (mm) | absolute (mm) | 2-D (px) | mistracked | "
+             "jitter / truth's (mm/frame^2) | fps |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for group in ("test", "validation", "greta"):
+        for t in trackers:
+            rows = [r for r in results if r["tracker"] == t and r["split"] == group]
+            if not rows:
+                continue
+            ok = {r["clip"]: r for r in rows if r["status"] != "start_failed"}
+            s = summarise_clips(ok)
+            s["start_failures"] = len(rows) - len(ok)
+            s["fps"] = float(np.median([r["fps"] for r in ok.values()])) if ok else None
+            overall[f"{group}/{t}"] = s
+            lines.append(f"| {group} | {t} | {len(rows)} | {s['start_failures']} | {_fmt(s.get('root_relative_mm'))} | "
+                         f"{_fmt(s.get('absolute_mm'))} | {_fmt(s.get('image_px'), 2)} | "
+                         f"{100 * s.get('mistracked_fraction', 0):.1f}% | {_fmt(s.get('jitter_mm'), 2)} / "
+                         f"{_fmt(s.get('true_jitter_mm'), 2)} | {_fmt(s['fps'])} |")
+    lines += ["", "| clip | split | tracker | start | root-relative (mm) | absolute (mm) | 2-D (px) | mistracked | "
+              "jitter / truth's | bone std (mm) | fps |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(results, key=lambda r: (r["split"], r["clip"], trackers.index(r["tracker"]))):
+        if r["status"] == "start_failed":
+            lines.append(f"| {r['clip']} | {r['split']} | {r['tracker']} | failed: {r.get('error', '')[:60]} "
+                         "| | | | | | | |")
+            continue
+        bone = np.mean(list(r["bone_std_mm"].values()))
+        lines.append(f"| {r['clip']} | {r['split']} | {r['tracker']} | {r['start_frame']} | "
+                     f"{_fmt(r['root_relative_mm'])} | {_fmt(r['absolute_mm'])} | {_fmt(r['image_px'], 2)} | "
+                     f"{r['mistracked_frames']}/{r['frames']} | {_fmt(r['jitter_mm'], 2)} / {_fmt(r['true_jitter_mm'], 2)} "
+                     f"| {bone:.1f} | {_fmt(r['fps'])} |")
+    return "\n".join(lines) + "\n", overall
+
+
+def plot(results: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted({r["clip"] for r in results})
+    n = len(names)
+    cols = min(6, n)
+    rows_ = -(-n // cols)
+    fig, axes = plt.subplots(rows_, cols, figsize=(3.2 * cols, 2.2 * rows_), squeeze=False, sharey=True)
+    colours = {"registration": "tab:blue", "particle": "tab:orange", "mediapipe": "tab:green"}
+    for ax, name in zip(axes.ravel(), names):
+        for r in results:
+            if r["clip"] == name and r["status"] != "start_failed":
+                ax.plot(r["frame_index"], r["root_relative_per_frame"], lw=0.8, color=colours.get(r["tracker"]),
+                        label=r["tracker"])
+        ax.axhline(150, color="grey", lw=0.5, ls="--")
+        ax.set_title(name, fontsize=7)
+        ax.set_ylim(0, 400)
+        ax.tick_params(labelsize=6)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=6)
+    fig.supxlabel("frame")
+    fig.supylabel("root-relative elbow/wrist error (mm)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--devset", default="data/devset", help="the development set (make_devset.py); '' for none")
+    ap.add_argument("--split", default="all", choices=("all", "validation", "test"))
+    ap.add_argument("--clips", type=int, default=None, help="only the first N clips of the split")
+    ap.add_argument("--no-greta", dest="greta", action="store_false", help="leave out the GRETA-style four")
+    ap.add_argument("--trackers", default="registration,particle")
+    ap.add_argument("--particles", type=int, default=200)
+    ap.add_argument("--peer", default=None, choices=(None, "mediapipe"))
+    ap.add_argument("--peer-venv", default=os.path.expanduser("~/.cache/jaxmocap/mediapipe-0.10.21"))
+    ap.add_argument("--frames", type=int, default=None, help="at most N frames per clip")
+    ap.add_argument("--out", default="results/accuracy")
+    ap.add_argument("--force", action="store_true", help="redo finished runs")
+    ap.add_argument("--start-only", action="store_true",
+                    help="only start each clip (face search, calibration, one step) with the default tracker; "
+                    "writes OUT/starts.json")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    todo = clips(args)
+    configs = tracker_configs(args.particles)
+    if args.start_only:
+        import warnings
+
+        rows = []
+        for clip in todo:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                rows.append(run_start(configs["registration"], clip))
+            r = rows[-1]
+            print(f"{r['clip']:40s} {r['status']:12s} frame {r.get('start_frame')} {r.get('face_source')}  depth "
+                  f"{_fmt(100 * r['depth_error'] if 'depth_error' in r else None)}%  {r.get('error', '')}", flush=True)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "starts.json").write_text(json.dumps(rows, indent=1) + "\n")
+        failed = [r["clip"] for r in rows if r["status"] != "started"]
+        print(f"{len(rows) - len(failed)} of {len(rows)} clips started; failed: {', '.join(failed) or 'none'}")
+        return 0
+    wanted = [t for t in args.trackers.split(",") if t]
+    for t in wanted:
+        if t not in configs:
+            raise SystemExit(f"--trackers: unknown tracker {t!r}; choose from {', '.join(configs)}")
+    for t in wanted:
+        for clip in todo:
+            p = _result_path(out, t, clip["name"])
+            if p.exists() and not args.force:
+                continue
+            row = run_tracker(t, configs[t], clip, args.frames)
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text(json.dumps(row) + "\n")
+            print(f"{t:12s} {clip['name']:40s} {row['status']:12s} "
+                  f"{_fmt(row.get('root_relative_mm'))} mm  {_fmt(row.get('fps'))} fps", flush=True)
+    if args.peer == "mediapipe":
+        missing = [c for c in todo if args.force or not _result_path(out, "mediapipe", c["name"]).exists()]
+        if missing:
+            for row in run_mediapipe(mediapipe_python(Path(args.peer_venv)), missing, out, args.frames):
+                _result_path(out, "mediapipe", row["clip"]).write_text(json.dumps(row) + "\n")
+                print(f"{'mediapipe':12s} {row['clip']:40s} {row['status']:12s} "
+                      f"{_fmt(row.get('root_relative_mm'))} mm", flush=True)
+    names = {c["name"] for c in todo}
+    results = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*.json"))]
+    results = [r for r in results if r["clip"] in names]
+    md, overall = table(results)
+    (out / "accuracy.md").write_text(md)
+    (out / "accuracy.json").write_text(json.dumps(dict(overall=overall, runs=[
+        {k: v for k, v in r.items() if k not in ("frame_index", "root_relative_per_frame")} for r in results]),
+        indent=1) + "\n")
+    plot(results, out / "error_over_time.png")
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
