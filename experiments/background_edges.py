@@ -20,7 +20,6 @@ default), report on the test clips.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path

@@ -29,7 +29,6 @@ never listed or opened (:data:`motion_data.RESERVED_CONTENTS`).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys

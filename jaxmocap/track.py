@@ -197,8 +197,9 @@ class Session:
     (:meth:`push` returns None; so do the frames where the subject's colours cannot be
     sampled or the calibration finds no head: the next frame is tried).  When none of
     the first ``TrackerConfig.start_search_frames`` frames can start, :meth:`push`
-    raises :class:`jaxmocap.frontend.NoFaceFoundError` (or the last problem).  :meth:`track` is the Track of the
-    frames tracked so far (``frame_index``: their numbers among the frames pushed).
+    raises :class:`jaxmocap.frontend.NoFaceFoundError` (or the last problem).
+    :meth:`track` is the Track of the frames tracked so far (``frame_index``: their
+    numbers among the frames pushed).
     Raises what the front end or the tracker raise; the frames tracked before stay in
     :meth:`track`.
     """

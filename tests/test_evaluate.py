@@ -55,3 +55,85 @@ def test_joint_errors_measure_elbows_and_wrists():
     assert joint_errors(est, true, cam).lost_frames == 1
     with pytest.raises(ValueError, match="NaN"):
         joint_errors(np.full_like(est, np.nan), true, cam)
+
+
+# --- the real-motion measures -------------------------------------------------------
+
+def _truth(T=50, seed=0):
+    rng = np.random.default_rng(seed)
+    a = np.tile(np.radians(np.linspace(-60, 0, T))[:, None], (1, 20)) * 0.0
+    a[:, jm.ANGLE_NAMES.index("l_elbow_flexion")] = np.radians(np.linspace(-90, -10, T))
+    a[:, jm.ANGLE_NAMES.index("r_shoulder_abduct")] = np.radians(np.linspace(-10, -60, T))
+    t = np.tile([0.0, 200.0, 1800.0], (T, 1)) + rng.normal(0, 1, (T, 3))
+    return np.stack([np.asarray(jm.joints_cam_mm(a[k], t[k])) for k in range(T)])
+
+
+def test_root_relative_ignores_a_shift_that_absolute_counts():
+    from jaxmocap.evaluate import motion_errors
+
+    true = _truth()
+    shifted = true + np.array([30.0, -40.0, 500.0])  # the whole body 0.5 m too far
+    e = motion_errors(shifted, true)
+    np.testing.assert_allclose(e.root_relative_mm, 0.0, atol=1e-9)
+    np.testing.assert_allclose(e.absolute_mm, np.linalg.norm([30.0, -40.0, 500.0]), rtol=1e-9)
+    assert not e.mistracked.any() and e.summary_dict()["mistracked_frames"] == 0
+    cam = jm.Camera.from_fov(320, 240)
+    e2 = motion_errors(true, true, camera=cam)
+    assert e2.image_px.max() < 1e-9 and e2.jitter_mm == pytest.approx(e2.true_jitter_mm)
+
+
+def test_mistracked_frames_and_per_joint_errors():
+    from jaxmocap.evaluate import motion_errors
+
+    true = _truth()
+    est = true.copy()
+    wrist = jm.JOINT_NAMES.index("r_wrist")
+    est[10:15, wrist] += [0.0, 0.0, 200.0]  # one wrist 200 mm off in 5 frames
+    e = motion_errors(est, true)
+    assert e.mistracked.sum() == 5 and e.mistracked[10:15].all()
+    assert e.per_joint_root_relative_mm["r_wrist"] == pytest.approx(200.0 * 5 / 50)
+    assert e.per_joint_root_relative_mm["l_elbow"] == 0.0
+    np.testing.assert_allclose(e.root_relative_mm[10:15], 50.0)  # a quarter of the four joints' mean
+    # the bones: the estimate's r_elbow-r_wrist length changes, the truth's rigid ones do not
+    assert e.bone_std_mm["r_elbow-r_wrist"] > 10 and e.bone_std_mm["l_shoulder-l_elbow"] < 1e-6
+
+
+def test_jitter_is_the_second_difference_and_noise_raises_it():
+    from jaxmocap.evaluate import motion_errors
+
+    true = _truth()
+    noisy = true + np.random.default_rng(1).normal(0, 5.0, true.shape)
+    e = motion_errors(noisy, true)
+    # white noise of 5 mm per coordinate, relative to the (noisy) shoulder midpoint: std
+    # 5 sqrt(1.5) per axis, its second difference std 5 sqrt(1.5) sqrt(6); the mean norm
+    # of such a 3-D Gaussian is sqrt(8 / pi) times its per-axis std
+    expected = 5.0 * np.sqrt(1.5) * np.sqrt(6.0) * np.sqrt(8.0 / np.pi)
+    assert e.jitter_mm > 3 * e.true_jitter_mm
+    assert abs(e.jitter_mm - expected) < 0.1 * expected
+    d = e.summary_dict()
+    assert d["jitter_ratio"] == pytest.approx(e.jitter_mm / e.true_jitter_mm)
+
+
+def test_peer_landmarks_without_a_camera_frame_position():
+    from jaxmocap.evaluate import motion_errors
+
+    true = _truth()
+    names = ("l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist")
+    idx = [jm.JOINT_NAMES.index(n) for n in names]
+    hip_centred = true[:, idx] - true[:, [0]]  # no camera translation, the same axes
+    uv = np.zeros((len(true), 4, 2))
+    e = motion_errors(hip_centred, true, est_names=names, camera=jm.Camera.from_fov(320, 240), est_uv_px=uv,
+                      absolute=False)
+    assert e.absolute_mm is None and e.root_relative_mm.max() < 1e-4 and e.image_px.min() > 10
+
+
+def test_clips_are_summarised_with_equal_weight():
+    from jaxmocap.evaluate import summarise_clips
+
+    a = dict(frames=100, root_relative_mm=100.0, absolute_mm=200.0, image_px=4.0, mistracked_frames=10,
+             jitter_mm=2.0, true_jitter_mm=1.0)
+    b = dict(frames=300, root_relative_mm=50.0, absolute_mm=None, image_px=2.0, mistracked_frames=0,
+             jitter_mm=4.0, true_jitter_mm=1.0)
+    s = summarise_clips({"a": a, "b": b})
+    assert s["root_relative_mm"] == 75.0 and s["absolute_mm"] == 200.0 and s["mistracked_fraction"] == 10 / 400
+    assert s["jitter_ratio"] == pytest.approx(3.0) and s["clips"] == 2

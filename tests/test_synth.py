@@ -483,3 +483,22 @@ def test_synth_command(tmp_path, capsys):
     assert not (out / "raising_arms_illumination.mp4").exists()
     with pytest.raises(SystemExit):
         parser.parse_args(["synth", "--size", "160by120"])
+
+
+def test_synth_command_renders_the_reference_length_by_default(tmp_path, monkeypatch):
+    import jaxmocap.synth as synth_module
+    from jaxmocap.commands import synth
+
+    seen = {}
+
+    def fake(gesture, **kw):
+        seen.update(kw)
+        raise KeyboardInterrupt  # stop before rendering
+
+    monkeypatch.setattr(synth_module, "make_sequence", fake)
+    parser = argparse.ArgumentParser(prog="jaxmocap")
+    synth.register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["synth", "--out", str(tmp_path), "--gestures", "joy", "--no-previews"])
+    with pytest.raises(KeyboardInterrupt):
+        args.func(args)
+    assert seen["n_frames"] == synth_module.REFERENCE_FRAMES

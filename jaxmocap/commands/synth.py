@@ -104,7 +104,7 @@ def run_bvh(args) -> int:
 
 def run(args) -> int:
     from ..sequence import save_sequence
-    from ..synth import make_sequence, write_previews
+    from ..synth import REFERENCE_FRAMES, make_sequence, write_previews
 
     if args.bvh is not None:
         return run_bvh(args)
