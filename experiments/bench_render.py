@@ -1,5 +1,5 @@
-"""Evaluations per second of F and D_C: the batched JAX rasterizer against the per-pose
-NumPy/OpenCV reference loop, measured side by side in one run (issue 3).
+"""Evaluations per second of F and D_C: the batched JAX rasterizer against a per-pose
+OpenCV loop written as an OpenCV user would write it, measured side by side in one run.
 
     python experiments/bench_render.py                   # the full run (about 10 minutes on 2 cores)
     python experiments/bench_render.py --quick           # 160x120, 1,000 poses only
@@ -7,13 +7,17 @@ NumPy/OpenCV reference loop, measured side by side in one run (issue 3).
 What it measures (medians of ``--repeats`` timed runs after a warm-up call that compiles):
 
 1. 160x120, the default mesh: evaluations per second of the JAX path
-   (:func:`jaxmocap.costs.evaluate_poses`, F and D_C together) and of the reference loop
-   (:func:`jaxmocap.render.reference.costs_reference`, ``cv2.fillConvexPoly`` /
-   ``cv2.polylines`` per pose) for batches of 100, 1,000 and 10,000 poses, and their ratio.
-   The reference loop's rate does not depend on the batch size; it is timed on
-   ``--ref-poses`` poses of each batch (all of them for the smaller batches).
-2. Exactness on the timed poses: how many of them have F and D_C within 1% of the
-   reference, and the label-map pixel agreement of a sample.
+   (:func:`jaxmocap.costs.evaluate_poses`, F and D_C together) and of the baseline, the
+   hull loop (:func:`jaxmocap.render.reference.costs_hull_batch`: NumPy posing, one
+   ``cv2.convexHull`` + ``cv2.fillConvexPoly`` per convex piece far to near, the hull
+   outlines as occluding edges, the same F and D_C counting), for batches of 100, 1,000
+   and 10,000 poses, and their ratio.  The per-triangle reference
+   (:func:`jaxmocap.render.reference.costs_reference_batch`, exact, the tests' ground
+   truth) is timed beside them for the record.  The loops' rates do not depend on the
+   batch size; they are timed on ``--ref-poses`` poses of each batch.
+2. Agreement on the timed poses: the share of poses whose F and D_C are within 1% of the
+   exact reference (JAX) and within 2% (the hull loop), and the label-map pixel
+   agreement of a sample.
 3. Peak memory for 10,000 poses: XLA's temporary buffers of the compiled evaluator
    (``memory_analysis``) and the growth of the process's peak resident set.
 4. Scaling: 320x240 and 640x480 (1,000 poses), and the triangle count (triangles per
@@ -77,26 +81,38 @@ def time_jax(model, camera, obs, a, t, repeats, config):
     return len(a) / statistics.median(ts), compile_s, np.asarray(F), np.asarray(D)
 
 
-def time_reference(model, camera, obs, a, t, repeats):
+def time_loop(batch_fn, model, camera, obs, a, t, repeats):
+    """Evaluations per second of a per-pose loop (``costs_hull_batch`` or ``costs_reference_batch``)."""
+    obs_np = R.observation_np(obs)
     ts = []
     out = None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = R.costs_reference_batch(a, t, obs, model=model, camera=camera)
+        out = batch_fn(a, t, obs_np, model=model, camera=camera)
         ts.append(time.perf_counter() - t0)
     F, D = (np.asarray(x) for x in out)
     return len(a) / statistics.median(ts), F, D
 
 
-def agreement(F, D, Fr, Dr):
+def agreement(F, D, Fr, Dr, tol=0.01):
     def within(x, r):
-        return np.abs(x - r) <= 0.01 * np.maximum(np.abs(r), 1e-9)
+        return np.abs(x - r) <= tol * np.maximum(np.abs(r), 1e-9)
 
-    return dict(F_within_1pct=float(np.mean(within(F, Fr))), D_within_1pct=float(np.mean(within(D, Dr))),
+    return dict(F_within=float(np.mean(within(F, Fr))), D_within=float(np.mean(within(D, Dr))),
                 F_mean_rel_err=float(np.mean(np.abs(F - Fr) / np.maximum(Fr, 1e-9))),
                 D_mean_rel_err=float(np.mean(np.abs(D - Dr) / np.maximum(Dr, 1e-9))),
                 F_median_rel_err=float(np.median(np.abs(F - Fr) / np.maximum(Fr, 1e-9))),
                 D_median_rel_err=float(np.median(np.abs(D - Dr) / np.maximum(Dr, 1e-9))))
+
+
+def loops_beside(model, camera, obs, a, t, F, D, jax_rate, m, repeats):
+    """The hull loop's and the exact reference's rates on the first ``m`` poses, the ratios
+    and the agreements (JAX within 1% of the exact reference, the hull loop within 2%)."""
+    hull_rate, Fh, Dh = time_loop(R.costs_hull_batch, model, camera, obs, a[:m], t[:m], repeats)
+    ref_rate, Fr, Dr = time_loop(R.costs_reference_batch, model, camera, obs, a[:m], t[:m], 1)
+    return dict(jax_eval_per_s=jax_rate, hull_eval_per_s=hull_rate, reference_eval_per_s=ref_rate,
+                ratio_to_hull=jax_rate / hull_rate, ratio_to_reference=jax_rate / ref_rate, timed_on=m,
+                jax=agreement(F[:m], D[:m], Fr, Dr, 0.01), hull=agreement(Fh, Dh, Fr, Dr, 0.02))
 
 
 def label_agreement(model, camera, a, t, n):
@@ -119,19 +135,22 @@ def memory_10k(model, camera, obs, config):
 
 
 def side_by_side(model, camera, rng, args, config, n=1000):
-    """JAX and reference rates and agreement for ``n`` poses of ``model`` seen by ``camera``."""
+    """JAX and loop rates and agreement for ``n`` poses of ``model`` seen by ``camera``."""
     o = observation_for(model, camera, rng)
     a, t = sample_poses(rng, n)
     jax_rate, compile_s, F, D = time_jax(model, camera, o, a, t, args.repeats, config)
-    m = min(n, args.ref_poses)
-    ref_rate, Fr, Dr = time_reference(model, camera, o, a[:m], t[:m], 1)
-    return dict(jax_eval_per_s=jax_rate, reference_eval_per_s=ref_rate, ratio=jax_rate / ref_rate,
-                compile_s=compile_s, **agreement(F[:m], D[:m], Fr, Dr))
+    row = loops_beside(model, camera, o, a, t, F, D, jax_rate, min(n, args.ref_poses), 1)
+    return dict(compile_s=compile_s, **row)
+
+
+HEADER = (f"{'JAX eval/s':>11} {'hull eval/s':>12} {'ratio':>6} {'per-tri eval/s':>15} "
+          f"{'JAX F/D in 1%':>14} {'hull F/D in 2%':>15}")
 
 
 def row_text(r) -> str:
-    return (f"{r['jax_eval_per_s']:>11.0f} {r['reference_eval_per_s']:>14.0f} {r['ratio']:>6.1f} "
-            f"{r['F_within_1pct']:>8.3f} {r['D_within_1pct']:>8.3f}")
+    return (f"{r['jax_eval_per_s']:>11.0f} {r['hull_eval_per_s']:>12.0f} {r['ratio_to_hull']:>6.1f} "
+            f"{r['reference_eval_per_s']:>15.0f} {r['jax']['F_within']:>7.3f}/{r['jax']['D_within']:.3f} "
+            f"{r['hull']['F_within']:>8.3f}/{r['hull']['D_within']:.3f}")
 
 
 def main(argv=None):
@@ -142,6 +161,8 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--ref-poses", type=int, default=1000, help="poses the reference loop is timed on, per batch")
     p.add_argument("--quick", action="store_true", help="160x120 and 1,000 poses only")
+    p.add_argument("--chunk-size", type=int, default=None,
+                   help="RenderConfig.chunk_size (default: the package's, 32; a GPU wants more)")
     p.add_argument("--out", default="results/bench_render.json")
     args = p.parse_args(argv)
     if args.quick:
@@ -150,7 +171,7 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     model = jm.default_model()
     cam = jm.Camera.default()
-    config = RenderConfig()
+    config = RenderConfig() if args.chunk_size is None else RenderConfig(chunk_size=args.chunk_size)
     obs = observation_for(model, cam, rng)
     n_tri = model.n_faces
     print(f"jax {jax.__version__} on {jax.devices()[0].platform} ({os.cpu_count()} cpus, {platform.processor() or platform.machine()}); "
@@ -158,21 +179,18 @@ def main(argv=None):
     result = dict(machine=dict(cpus=os.cpu_count(), platform=jax.devices()[0].platform, jax=jax.__version__),
                   chunk_size=config.chunk_size, triangles=n_tri, batches=[], sizes=[], triangle_counts=[])
 
-    print("\n160x120, default mesh")
-    print(f"{'poses':>7} {'JAX eval/s':>11} {'OpenCV eval/s':>14} {'ratio':>6} {'compile s':>10} {'F in 1%':>8} {'D in 1%':>8} {'F err':>7} {'D err':>7}")
+    print("\n160x120, default mesh (ratio: JAX over the hull loop, the OpenCV user's baseline)")
+    print(f"{'poses':>7} {HEADER} {'compile s':>10}")
     for n in [int(x) for x in args.batches.split(",") if x]:
         a, t = sample_poses(rng, n)
         jax_rate, compile_s, F, D = time_jax(model, cam, obs, a, t, args.repeats, config)
-        m = min(n, args.ref_poses)
-        ref_rate, Fr, Dr = time_reference(model, cam, obs, a[:m], t[:m], max(1, min(args.repeats, 3)))
-        ag = agreement(F[:m], D[:m], Fr, Dr)
-        row = dict(poses=n, jax_eval_per_s=jax_rate, reference_eval_per_s=ref_rate, ratio=jax_rate / ref_rate,
-                   compile_s=compile_s, reference_timed_on=m, **ag)
+        row = dict(poses=n, compile_s=compile_s,
+                   **loops_beside(model, cam, obs, a, t, F, D, jax_rate, min(n, args.ref_poses),
+                                  max(1, min(args.repeats, 3))))
         result["batches"].append(row)
-        print(f"{n:>7} {jax_rate:>11.0f} {ref_rate:>14.0f} {jax_rate / ref_rate:>6.1f} {compile_s:>10.1f} "
-              f"{ag['F_within_1pct']:>8.3f} {ag['D_within_1pct']:>8.3f} {100 * ag['F_mean_rel_err']:>6.2f}% "
-              f"{100 * ag['D_mean_rel_err']:>6.2f}%", flush=True)
-    print("(F/D in 1%: share of poses within 1% of the reference; F/D err: mean relative error)")
+        print(f"{n:>7} {row_text(row)} {compile_s:>10.1f}", flush=True)
+    print("(JAX F/D in 1%: share of poses within 1% of the exact per-triangle reference; hull F/D in 2%: the "
+          "hull loop's share within 2% of it)")
     a, t = sample_poses(rng, 20)
     result["label_agreement_160x120"] = label_agreement(model, cam, a, t, 20)
     print(f"label maps vs reference (20 poses): min {result['label_agreement_160x120']['min']:.4f}, "
@@ -189,7 +207,7 @@ def main(argv=None):
 
     if args.sizes:
         print("\nimage size (1,000 poses, default mesh)")
-        print(f"{'size':>8} {'JAX eval/s':>11} {'OpenCV eval/s':>14} {'ratio':>6} {'F in 1%':>8} {'D in 1%':>8}")
+        print(f"{'size':>8} {HEADER}")
     for size in [s for s in args.sizes.split(",") if s]:
         w, h = (int(x) for x in size.split("x"))
         row = side_by_side(model, cam.scaled(w, h), rng, args, config)
@@ -198,7 +216,7 @@ def main(argv=None):
 
     if args.triangles:
         print("\ntriangle count (160x120, 1,000 poses)")
-        print(f"{'tri/seg':>8} {'triangles':>9} {'JAX eval/s':>11} {'OpenCV eval/s':>14} {'ratio':>6} {'F in 1%':>8} {'D in 1%':>8}")
+        print(f"{'tri/seg':>8} {'triangles':>9} {HEADER}")
     for tps in [int(x) for x in args.triangles.split(",") if x]:
         mdl = BodyModel.build(config=MeshConfig(triangles_per_segment=tps))
         row = side_by_side(mdl, cam, rng, args, config)

@@ -69,6 +69,31 @@ def test_reference_sanity(setup):
     assert R.costs_reference(a, far, obs, model=model, camera=cam)[1] == pytest.approx(np.hypot(160, 120))
 
 
+def test_hull_loop_is_close_to_the_exact_reference(setup):
+    # the speed baseline (one convex hull per piece) approximates the per-triangle
+    # reference: labels nearly identical, F within 2% on almost every pose, D_C close
+    model, cam, _, _ = setup
+    rng = np.random.default_rng(5)
+    a, t = sample_poses(rng, 41)
+    obs = R.observation_np(observation_from_class_map(R.render_labels_reference(a[0], t[0], model=model, camera=cam)))
+    a, t = a[1:], t[1:]
+    for i in range(3):
+        lab, e = R.render_hulls(a[i], t[i], model=model, camera=cam)
+        assert (lab == R.render_labels_reference(a[i], t[i], model=model, camera=cam)).mean() > 0.995
+        e_ref = R.occluding_edges_reference(a[i], t[i], model=model, camera=cam)
+        assert 0.5 * e_ref.sum() < e.sum() < 1.5 * e_ref.sum()
+    Fh, Dh = R.costs_hull_batch(a, t, obs, model=model, camera=cam)
+    Fr, Dr = R.costs_reference_batch(a, t, obs, model=model, camera=cam)
+    assert np.mean(np.abs(Fh - Fr) <= 0.02 * Fr) >= 0.95
+    assert np.median(np.abs(Dh - Dr) / Dr) < 0.02
+    # its own label map scores F = 0; out of view: D_C is the image diagonal
+    lab0, _ = R.render_hulls(a[0], t[0], model=model, camera=cam)
+    own = R.observation_np(observation_from_class_map(lab0))
+    assert R.costs_hull_batch(a[:1], t[:1], own, model=model, camera=cam)[0][0] == 0.0
+    far = np.array([5000.0, 0.0, 1400.0])
+    assert R.costs_hull_batch(a[:1], far, obs, model=model, camera=cam)[1][0] == pytest.approx(np.hypot(160, 120))
+
+
 def test_hard_label_maps_agree_with_reference(setup):
     model, cam, labels, edges = setup
     rng = np.random.default_rng(1)

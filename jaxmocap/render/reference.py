@@ -1,8 +1,9 @@
 """The reference renderer: NumPy and OpenCV, one pose at a time, obviously correct.
 
 It is the ground truth the JAX rasterizer (:mod:`jaxmocap.render.raster`) is compared
-with in the tests, and the per-pose loop it is timed against in
-``experiments/bench_render.py``.
+with in the tests.  :func:`render_hulls` / :func:`costs_hull_batch` (at the end) are the
+per-pose loop an OpenCV user would write, one convex hull per piece: the speed baseline
+of ``experiments/bench_render.py``, close to the exact reference but not equal to it.
 
 * Posing: a NumPy port of :func:`jaxmocap.body.forward_kinematics` and
   :func:`jaxmocap.mesh.pose_vertices` (independent of the JAX code path).
@@ -258,6 +259,92 @@ def costs_reference_batch(angles_rad, translation_mm, observation, *, model: Bod
     return out[:, 0], out[:, 1]
 
 
+# ---------------------------------------------------------------------------
+# The per-pose loop as an OpenCV user would write it: one convex hull per piece
+# ---------------------------------------------------------------------------
+#
+# Not exact (a piece's hull is not its visible triangles, and the painter's order is per
+# piece, not per triangle), but what a user without this project would time against:
+# the speed baseline of ``experiments/bench_render.py``.  Its agreement with the exact
+# reference is measured there and in ``tests/test_render.py``.
+
+class _Pieces:
+    """Per model: the vertex indices of each convex piece (a segment's faces of one
+    class: the upper arm is two, its sleeve and the bare arm) and of each segment."""
+
+    def __init__(self, model: BodyModel):
+        st = _static(model)
+        self.model = model
+        self.piece_vertices, self.piece_segment, self.piece_class = [], [], []
+        for s in np.unique(st.fseg):
+            for c in np.unique(st.fcls[st.fseg == s]):
+                self.piece_vertices.append(np.unique(st.faces[(st.fseg == s) & (st.fcls == c)]))
+                self.piece_segment.append(int(s))
+                self.piece_class.append(int(c))
+        self.segments = sorted(set(self.piece_segment))
+        self.segment_vertices = {s: np.flatnonzero(st.vseg == s) for s in self.segments}
+        self.class_lut = np.array([BACKGROUND] + self.piece_class, np.uint8)
+        self.seg_lut = np.array([-1] + self.piece_segment, np.int32)
+
+
+_PIECES: list = []
+
+
+def _pieces(model: BodyModel) -> _Pieces:
+    for p in _PIECES:
+        if p.model is model:
+            return p
+    p = _Pieces(model)
+    _PIECES[:] = ([p] + _PIECES)[:4]
+    return p
+
+
+def render_hulls(angles_rad, translation_mm, *, model: BodyModel, camera: Camera, shape=None):
+    """One pose as convex hulls: ``(label map (H, W) uint8, edge_mask (H, W) bool)``.
+
+    Each piece's projected vertices -> ``cv2.convexHull`` -> one ``cv2.fillConvexPoly``,
+    far to near by the piece's mean depth; the occluding edges are each segment's hull
+    outline (``cv2.polylines``), kept where the painted buffer shows that segment or the
+    background.  A piece with a vertex nearer than 10 mm is dropped.
+    """
+    pc = _pieces(model)
+    H, W = int(camera.height), int(camera.width)
+    v_cam = posed_vertices_np(model, angles_rad, translation_mm, shape)
+    uv, z = camera.project_np(v_cam)
+    fixed = _fixed(uv)
+    depth = np.array([z[v].mean() for v in pc.piece_vertices])
+    buf = np.zeros((H, W), np.int32)  # 0 background, k + 1 piece k
+    for k in np.argsort(-depth, kind="stable"):
+        v = pc.piece_vertices[k]
+        if z[v].min() > _NEAR_MM:
+            cv2.fillConvexPoly(buf, cv2.convexHull(fixed[v]), int(k) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    seg_buf = pc.seg_lut[buf]
+    edges = np.zeros((H, W), bool)
+    mask = np.zeros((H, W), np.uint8)
+    for s in pc.segments:
+        v = pc.segment_vertices[s]
+        if z[v].min() <= _NEAR_MM:
+            continue
+        mask[:] = 0
+        cv2.polylines(mask, [cv2.convexHull(fixed[v])], True, 1, lineType=cv2.LINE_8, shift=_SHIFT)
+        edges |= (mask > 0) & ((seg_buf == s) | (seg_buf < 0))
+    return pc.class_lut[buf], edges
+
+
+def costs_hull_batch(angles_rad, translation_mm, observation, *, model: BodyModel, camera: Camera, shape=None):
+    """(F (N,), D_C (N,)) of a batch by :func:`render_hulls`, one pose at a time."""
+    a = np.asarray(angles_rad, dtype=np.float64)
+    t = np.broadcast_to(np.asarray(translation_mm, dtype=np.float64), (len(a), 3))
+    labels_obs, dist = observation_np(observation)
+    F = np.empty(len(a))
+    D = np.empty(len(a))
+    for i in range(len(a)):
+        labels, edges = render_hulls(a[i], t[i], model=model, camera=camera, shape=shape)
+        F[i] = non_overlap_ratio_np(labels, labels_obs)
+        D[i] = mean_edge_distance_np(edges, dist)
+    return F, D
+
+
 #: a sub-box of Table 2-1 around upper-body gestures (degrees), the test and benchmark
 #: poses of the rasterizer (the body inside a 160x120 view at 1.3 to 1.5 m)
 GESTURE_LO_DEG = np.array([-30, -15, -15, -10, -10, -10, -90, -60, -10, -90, -30, -80, -120, -120, -20, -100, -37, -20, -100, -37.0])
@@ -291,4 +378,6 @@ __all__ = [
     "mean_edge_distance_np",
     "costs_reference",
     "costs_reference_batch",
+    "render_hulls",
+    "costs_hull_batch",
 ]
