@@ -258,7 +258,7 @@ def plot(results: list[dict], path: Path) -> None:
     fig.supxlabel("frame")
     fig.supylabel("root-relative elbow/wrist error (mm)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=72)
     plt.close(fig)
 
 
