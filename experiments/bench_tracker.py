@@ -32,15 +32,11 @@ import jax
 import numpy as np
 
 import jaxmocap as jm
-from jaxmocap.filter import ParticleFilterConfig
 from jaxmocap.render import reference as R
 
-HERE = Path(__file__).resolve().parent
-
-
-def tracker_configs(particles: int) -> dict:
-    return {"registration": jm.TrackerConfig(progress=False),
-            "particle": jm.TrackerConfig(particle_filter=ParticleFilterConfig(n_particles=particles), progress=False)}
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from accuracy import tracker_configs  # noqa: E402  (the trackers as the accuracy benchmark runs them)
+from iteration_allocation import measure_rho  # noqa: E402
 
 
 def load(args):
@@ -99,9 +95,6 @@ def time_tracker(seq, n: int, config) -> dict:
 
 def simplex_latency(seq) -> dict:
     """ms per region and per edge iteration of the default registration (slope, no early stop)."""
-    sys.path.insert(0, str(HERE))
-    from iteration_allocation import measure_rho
-
     import jax.numpy as jnp
 
     from jaxmocap.register import pack

@@ -125,6 +125,11 @@ class _Static:
         self.class_lut = np.concatenate([[BACKGROUND], self.fcls]).astype(np.uint8)
         self.seg_lut = np.concatenate([[-1], self.fseg]).astype(np.int32)
 
+    @functools.cached_property
+    def pieces(self) -> "_Pieces":
+        """The convex pieces of the hull loop (:func:`render_hulls`), built on first use."""
+        return _Pieces(self)
+
 
 _STATIC: list = []
 
@@ -237,26 +242,35 @@ def observation_np(observation):
     return np.asarray(observation.labels), np.asarray(observation.edge_distance_px)
 
 
-def costs_reference(angles_rad, translation_mm, observation, *, model: BodyModel, camera: Camera, shape=None):
-    """(F, D_C) of one pose against an observation (an Observation or its NumPy pair)."""
-    labels_obs, dist = observation_np(observation)
+def _check_observation(labels_obs: np.ndarray, camera: Camera) -> None:
     if labels_obs.shape != (camera.height, camera.width):
         raise ValueError(
             f"observation is {labels_obs.shape[1]}x{labels_obs.shape[0]} but the camera is "
             f"{camera.width}x{camera.height}; build the observation at the camera's size"
         )
+
+
+def costs_reference(angles_rad, translation_mm, observation, *, model: BodyModel, camera: Camera, shape=None):
+    """(F, D_C) of one pose against an observation (an Observation or its NumPy pair)."""
+    labels_obs, dist = observation_np(observation)
+    _check_observation(labels_obs, camera)
     buf, edges = render_reference(angles_rad, translation_mm, model=model, camera=camera, shape=shape)
     labels = _static(model).class_lut[buf + 1]
     return non_overlap_ratio_np(labels, labels_obs), mean_edge_distance_np(edges, dist)
 
 
-def costs_reference_batch(angles_rad, translation_mm, observation, *, model: BodyModel, camera: Camera, shape=None):
-    """The per-pose loop over a batch: angles (N, 20), translation (N, 3) or (3,)."""
+def _per_pose(costs_one, angles_rad, translation_mm, observation, model, camera, shape):
+    """``costs_one`` over a batch: angles (N, 20), translation (N, 3) or (3,)."""
     a = np.asarray(angles_rad, dtype=np.float64)
     t = np.broadcast_to(np.asarray(translation_mm, dtype=np.float64), (len(a), 3))
     obs = observation_np(observation)
-    out = np.array([costs_reference(a[i], t[i], obs, model=model, camera=camera, shape=shape) for i in range(len(a))])
+    out = np.array([costs_one(a[i], t[i], obs, model=model, camera=camera, shape=shape) for i in range(len(a))])
     return out[:, 0], out[:, 1]
+
+
+def costs_reference_batch(angles_rad, translation_mm, observation, *, model: BodyModel, camera: Camera, shape=None):
+    """The per-pose loop over a batch: angles (N, 20), translation (N, 3) or (3,)."""
+    return _per_pose(costs_reference, angles_rad, translation_mm, observation, model, camera, shape)
 
 
 # ---------------------------------------------------------------------------
@@ -272,9 +286,7 @@ class _Pieces:
     """Per model: the vertex indices of each convex piece (a segment's faces of one
     class: the upper arm is two, its sleeve and the bare arm) and of each segment."""
 
-    def __init__(self, model: BodyModel):
-        st = _static(model)
-        self.model = model
+    def __init__(self, st: _Static):
         self.piece_vertices, self.piece_segment, self.piece_class = [], [], []
         for s in np.unique(st.fseg):
             for c in np.unique(st.fcls[st.fseg == s]):
@@ -287,18 +299,6 @@ class _Pieces:
         self.seg_lut = np.array([-1] + self.piece_segment, np.int32)
 
 
-_PIECES: list = []
-
-
-def _pieces(model: BodyModel) -> _Pieces:
-    for p in _PIECES:
-        if p.model is model:
-            return p
-    p = _Pieces(model)
-    _PIECES[:] = ([p] + _PIECES)[:4]
-    return p
-
-
 def render_hulls(angles_rad, translation_mm, *, model: BodyModel, camera: Camera, shape=None):
     """One pose as convex hulls: ``(label map (H, W) uint8, edge_mask (H, W) bool)``.
 
@@ -307,7 +307,7 @@ def render_hulls(angles_rad, translation_mm, *, model: BodyModel, camera: Camera
     outline (``cv2.polylines``), kept where the painted buffer shows that segment or the
     background.  A piece with a vertex nearer than 10 mm is dropped.
     """
-    pc = _pieces(model)
+    pc = _static(model).pieces
     H, W = int(camera.height), int(camera.width)
     v_cam = posed_vertices_np(model, angles_rad, translation_mm, shape)
     uv, z = camera.project_np(v_cam)
@@ -331,18 +331,17 @@ def render_hulls(angles_rad, translation_mm, *, model: BodyModel, camera: Camera
     return pc.class_lut[buf], edges
 
 
+def costs_hull(angles_rad, translation_mm, observation, *, model: BodyModel, camera: Camera, shape=None):
+    """(F, D_C) of one pose by :func:`render_hulls`."""
+    labels_obs, dist = observation_np(observation)
+    _check_observation(labels_obs, camera)
+    labels, edges = render_hulls(angles_rad, translation_mm, model=model, camera=camera, shape=shape)
+    return non_overlap_ratio_np(labels, labels_obs), mean_edge_distance_np(edges, dist)
+
+
 def costs_hull_batch(angles_rad, translation_mm, observation, *, model: BodyModel, camera: Camera, shape=None):
     """(F (N,), D_C (N,)) of a batch by :func:`render_hulls`, one pose at a time."""
-    a = np.asarray(angles_rad, dtype=np.float64)
-    t = np.broadcast_to(np.asarray(translation_mm, dtype=np.float64), (len(a), 3))
-    labels_obs, dist = observation_np(observation)
-    F = np.empty(len(a))
-    D = np.empty(len(a))
-    for i in range(len(a)):
-        labels, edges = render_hulls(a[i], t[i], model=model, camera=camera, shape=shape)
-        F[i] = non_overlap_ratio_np(labels, labels_obs)
-        D[i] = mean_edge_distance_np(edges, dist)
-    return F, D
+    return _per_pose(costs_hull, angles_rad, translation_mm, observation, model, camera, shape)
 
 
 #: a sub-box of Table 2-1 around upper-body gestures (degrees), the test and benchmark
@@ -379,5 +378,6 @@ __all__ = [
     "costs_reference",
     "costs_reference_batch",
     "render_hulls",
+    "costs_hull",
     "costs_hull_batch",
 ]
