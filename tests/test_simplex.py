@@ -114,3 +114,22 @@ def test_per_simplex_budgets():
     assert bool(sol.converged[2]) and not bool(sol.converged[1])
     # budget 0: the initial simplex is returned untouched
     np.testing.assert_array_equal(np.asarray(sol.vertices[0]), np.asarray(verts[0]))
+
+
+def test_the_compiled_loop_holds_the_objective_once():
+    """One call site (the vertices, phase A and phase B share it): the objective is traced
+    once, and the evaluations are still n+1 for the vertices plus two an iteration."""
+    n = 3
+    lo, hi = -2 * jnp.ones(n), 2 * jnp.ones(n)
+    traced = []
+
+    def f(x, c):
+        traced.append(x.shape)
+        return jnp.sum((x - c) ** 2, -1)
+
+    verts = initial_simplex(jnp.zeros((2, n)), 0.5, lo, hi)
+    sol = jax.jit(lambda v, c: minimise(f, v, lo, hi, c, max_iters=jnp.array([7, 40])))(verts, jnp.full((2, n), 0.7))
+    assert traced == [(2, n)]
+    assert np.asarray(sol.n_iters).tolist()[0] == 7
+    np.testing.assert_array_equal(np.asarray(sol.n_evals), n + 1 + 2 * np.asarray(sol.n_iters))
+    np.testing.assert_allclose(np.asarray(sol.values), np.asarray(jax.vmap(f, (1, None), 1)(sol.vertices, 0.7)), rtol=1e-6)

@@ -16,6 +16,12 @@ the textbook algorithm) before reflecting again.  So a batch of S simplices alwa
 two batched calls of S points per iteration, and the objective is written for a batch:
 ``fn(points (S, n), args) -> (S,)``.
 
+The loop evaluates one batch per trip (the n+1 initial vertices, then phase A, phase B
+alternately), so the objective appears once in the compiled program.  With the
+renderer as the objective, XLA inlines one copy of it per simplex loop instead of three
+(the vertices, phase A, phase B): on 2 CPU cores the default registration program
+compiled in 35 s against 45 s, and a tracker's first frame took 45 s against 66 s.
+
 Every trial point is clipped into the box [lower, upper].  Convergence is the
 fractional range 2|f_worst - f_best| / (|f_worst| + |f_best| + tiny) < ``rtol`` (Press
 et al., Numerical Recipes, amoeba); converged simplices are frozen while the others go
@@ -24,7 +30,8 @@ on, and the loop stops when all have converged or ``max_iters`` is reached.
 
 from __future__ import annotations
 
-from typing import Callable
+import dataclasses
+from typing import Callable, NamedTuple
 
 import equinox as eqx
 import jax
@@ -37,12 +44,14 @@ class SimplexState(eqx.Module):
     """State of S simplices in n dimensions (all fields arrays)."""
 
     vertices: jnp.ndarray  # (S, n+1, n)
-    values: jnp.ndarray  # (S, n+1)
+    values: jnp.ndarray  # (S, n+1), valid once the first n+1 trips have evaluated them
     stale: jnp.ndarray  # (S, n+1) bool: moved by a shrink, value not yet re-evaluated
     converged: jnp.ndarray  # (S,) bool
     n_iters: jnp.ndarray  # (S,) int32, iterations actually used by each simplex
     n_evals: jnp.ndarray  # (S,) int32
     budget: jnp.ndarray  # (S,) int32, iteration budget of each simplex
+    trip: jnp.ndarray  # () int32, batched evaluations done (n+1 for the vertices, then 2 an iteration)
+    f_first: jnp.ndarray  # (S,) value of the current iteration's phase-A point
 
 
 class SimplexSolution(eqx.Module):
@@ -55,9 +64,33 @@ class SimplexSolution(eqx.Module):
     n_evals: jnp.ndarray  # (S,)
 
 
+class _Geometry(NamedTuple):
+    """What an iteration reads of the simplex before its first evaluation."""
+
+    rows: jnp.ndarray
+    i_best: jnp.ndarray
+    i_worst: jnp.ndarray
+    f_best: jnp.ndarray
+    f_worst: jnp.ndarray
+    f_second: jnp.ndarray
+    centroid: jnp.ndarray
+    x_worst: jnp.ndarray
+    x_r: jnp.ndarray
+    any_stale: jnp.ndarray
+    s0: jnp.ndarray
+    s1: jnp.ndarray
+    has_s1: jnp.ndarray
+
+
 class BoundedNelderMead(eqx.Module):
     """Hyperparameters: reflection alpha, expansion gamma, contraction rho, shrink sigma
-    (thesis: 1, 2, 0.5, 0.5) and the fractional-range tolerance ``rtol``."""
+    (thesis: 1, 2, 0.5, 0.5) and the fractional-range tolerance ``rtol``.
+
+    The solver is driven one *trip* (one batched objective call) at a time: ``point``
+    gives the (S, n) points to evaluate, ``update`` takes their values.  The first n+1
+    trips evaluate the initial vertices, then every iteration takes two trips (phase A,
+    phase B).  So a compiled loop holds the objective once, not three times (the
+    vertices, phase A, phase B), and evaluates the same points in the same order."""
 
     alpha: float = 1.0
     gamma: float = 2.0
@@ -65,67 +98,105 @@ class BoundedNelderMead(eqx.Module):
     sigma: float = 0.5
     rtol: float = 1e-4
 
-    def init(self, fn, vertices, lower, upper, args, budget=None) -> SimplexState:
+    def init(self, vertices, lower, upper, budget=None) -> SimplexState:
+        """The state before any evaluation (the vertices clipped into the box)."""
         S, n1, n = vertices.shape
         assert n1 == n + 1, vertices.shape
-        vertices = jnp.clip(vertices, _vbox(lower), _vbox(upper))
-        # One traced copy of the objective, mapped over the n+1 vertex slots.
-        values = jax.lax.map(lambda v: fn(v, args), jnp.swapaxes(vertices, 0, 1)).T
         return SimplexState(
-            vertices=vertices,
-            values=values,
+            vertices=jnp.clip(vertices, _vbox(lower), _vbox(upper)),
+            values=jnp.zeros((S, n1), vertices.dtype),
             stale=jnp.zeros((S, n1), bool),
-            converged=self._converged(values),
+            converged=jnp.zeros(S, bool),
             n_iters=jnp.zeros(S, jnp.int32),
             n_evals=jnp.full(S, n1, jnp.int32),
             budget=jnp.broadcast_to(jnp.asarray(2**30 if budget is None else budget, jnp.int32), (S,)),
+            trip=jnp.int32(0),
+            f_first=jnp.zeros(S, vertices.dtype),
         )
 
     def _converged(self, values):
         vmax, vmin = values.max(-1), values.min(-1)
         return 2.0 * jnp.abs(vmax - vmin) <= self.rtol * (jnp.abs(vmax) + jnp.abs(vmin) + _TINY)
 
-    def step(self, fn, state: SimplexState, lower, upper, args) -> SimplexState:
+    def _geometry(self, state: SimplexState, lower, upper) -> _Geometry:
         X, f = state.vertices, state.values
         S, n1, n = X.shape
         rows = jnp.arange(S)
-        active = ~state.converged & (state.n_iters < state.budget)
-        any_stale = state.stale.any(-1)
-
         # Order: worst, second worst, best (stale vertices are never the best because a
         # shrink keeps the best vertex in place).
         order = jnp.argsort(f, axis=-1)
         i_best, i_worst, i_second = order[:, 0], order[:, -1], order[:, -2]
-        f_best, f_worst, f_second = f[rows, i_best], f[rows, i_worst], f[rows, i_second]
         x_worst = X[rows, i_worst]
         centroid = (X.sum(1) - x_worst) / n
-
         # Stale vertices to re-evaluate (first two in index order).
         stale_order = jnp.argsort(~state.stale, axis=-1, stable=True)
         s0, s1 = stale_order[:, 0], stale_order[:, 1]
-        has_s1 = state.stale[rows, s1]
+        return _Geometry(
+            rows=rows, i_best=i_best, i_worst=i_worst, f_best=f[rows, i_best], f_worst=f[rows, i_worst],
+            f_second=f[rows, i_second], centroid=centroid, x_worst=x_worst,
+            x_r=jnp.clip(centroid + self.alpha * (centroid - x_worst), lower, upper),
+            any_stale=state.stale.any(-1), s0=s0, s1=s1, has_s1=state.stale[rows, s1],
+        )
 
-        # Phase A: reflection (or first stale vertex).
-        x_r = jnp.clip(centroid + self.alpha * (centroid - x_worst), lower, upper)
-        pa = jnp.where(any_stale[:, None], X[rows, s0], x_r)
-        fa = fn(pa, args)
-
-        # Phase B: expansion / contraction (or second stale vertex).
-        f_r = fa
-        x_e = jnp.clip(centroid + self.gamma * (x_r - centroid), lower, upper)
-        x_oc = jnp.clip(centroid + self.rho * (x_r - centroid), lower, upper)
-        x_ic = jnp.clip(centroid + self.rho * (x_worst - centroid), lower, upper)
-        expand = f_r < f_best
-        accept_r = (f_r >= f_best) & (f_r < f_second)
-        outside = (f_r >= f_second) & (f_r < f_worst)
+    def _phase_b(self, g: _Geometry, f_r, lower, upper):
+        """The phase-B point (expansion or contraction) given the reflection's value, and
+        the case flags."""
+        x_e = jnp.clip(g.centroid + self.gamma * (g.x_r - g.centroid), lower, upper)
+        x_oc = jnp.clip(g.centroid + self.rho * (g.x_r - g.centroid), lower, upper)
+        x_ic = jnp.clip(g.centroid + self.rho * (g.x_worst - g.centroid), lower, upper)
+        expand = f_r < g.f_best
+        accept_r = (f_r >= g.f_best) & (f_r < g.f_second)
+        outside = (f_r >= g.f_second) & (f_r < g.f_worst)
         pb = jnp.where(expand[:, None], x_e, jnp.where(outside[:, None], x_oc, x_ic))
-        pb = jnp.where(any_stale[:, None], X[rows, s1], pb)
-        fb = fn(pb, args)
+        return pb, expand, accept_r, outside
+
+    def point(self, state: SimplexState, lower, upper) -> jnp.ndarray:
+        """The (S, n) points the next trip evaluates: an initial vertex, then phase A (the
+        reflection, or the first stale vertex), phase B (expansion / contraction, or the
+        second stale vertex)."""
+        X = state.vertices
+        n1 = X.shape[1]
+        g = self._geometry(state, lower, upper)
+        pa = jnp.where(g.any_stale[:, None], X[g.rows, g.s0], g.x_r)
+        pb, _, _, _ = self._phase_b(g, state.f_first, lower, upper)
+        pb = jnp.where(g.any_stale[:, None], X[g.rows, g.s1], pb)
+        vertex = jax.lax.dynamic_index_in_dim(X, jnp.minimum(state.trip, n1 - 1), axis=1, keepdims=False)
+        phase_b = (state.trip - n1) % 2 == 1
+        return jnp.where(state.trip < n1, vertex, jnp.where(phase_b, pb, pa))
+
+    def update(self, state: SimplexState, fval, lower, upper) -> SimplexState:
+        """The state after the trip that evaluated ``point(state)`` to ``fval`` (S,)."""
+        n1 = state.vertices.shape[1]
+        k = state.trip
+        # initial vertices
+        values0 = jnp.where(jnp.arange(n1)[None, :] == k, fval[:, None], state.values)
+        init = dataclasses.replace(state, values=values0, trip=k + 1,
+                                   converged=jnp.where(k == n1 - 1, self._converged(values0), state.converged))
+        # phase A keeps its value for phase B
+        first = dataclasses.replace(state, f_first=fval, trip=k + 1)
+        second = self._iterate(state, state.f_first, fval, lower, upper)
+        phase_b = (k - n1) % 2 == 1
+        pick = lambda a, b, c: jnp.where(k < n1, a, jnp.where(phase_b, c, b))  # noqa: E731
+        return jax.tree_util.tree_map(pick, init, first, second)
+
+    def step(self, fn, state: SimplexState, lower, upper, args) -> SimplexState:
+        """One trip: evaluate ``point(state)`` with ``fn(points (S, n), args) -> (S,)``."""
+        return self.update(state, fn(self.point(state, lower, upper), args), lower, upper)
+
+    def _iterate(self, state: SimplexState, fa, fb, lower, upper) -> SimplexState:
+        """The end of an iteration: phase A gave ``fa``, phase B ``fb``."""
+        X, f = state.vertices, state.values
+        S, n1, n = X.shape
+        active = ~state.converged & (state.n_iters < state.budget)
+        g = self._geometry(state, lower, upper)
+        rows, i_best, i_worst, any_stale = g.rows, g.i_best, g.i_worst, g.any_stale
+        f_r, x_r = fa, g.x_r
+        pb, expand, accept_r, outside = self._phase_b(g, f_r, lower, upper)
 
         # --- normal update -------------------------------------------------------
         new_x = jnp.where((expand & (fb < f_r))[:, None], pb, x_r)
         new_f = jnp.where(expand & (fb < f_r), fb, f_r)
-        contract_ok = jnp.where(outside, fb <= f_r, fb < f_worst)
+        contract_ok = jnp.where(outside, fb <= f_r, fb < g.f_worst)
         take_c = ~expand & ~accept_r & contract_ok
         new_x = jnp.where(take_c[:, None], pb, new_x)
         new_f = jnp.where(take_c, fb, new_f)
@@ -142,8 +213,8 @@ class BoundedNelderMead(eqx.Module):
         stale_norm = jnp.where(shrink[:, None], ~onehot_b, jnp.zeros_like(state.stale))
 
         # --- stale update --------------------------------------------------------
-        oh0 = jax.nn.one_hot(s0, n1, dtype=bool)
-        oh1 = jax.nn.one_hot(s1, n1, dtype=bool) & has_s1[:, None]
+        oh0 = jax.nn.one_hot(g.s0, n1, dtype=bool)
+        oh1 = jax.nn.one_hot(g.s1, n1, dtype=bool) & g.has_s1[:, None]
         f_st = jnp.where(oh0, fa[:, None], f)
         f_st = jnp.where(oh1, fb[:, None], f_st)
         stale_st = state.stale & ~oh0 & ~oh1
@@ -166,7 +237,15 @@ class BoundedNelderMead(eqx.Module):
             n_iters=state.n_iters + active.astype(jnp.int32),
             n_evals=state.n_evals + 2 * active.astype(jnp.int32),
             budget=state.budget,
+            trip=state.trip + 1,
+            f_first=state.f_first,
         )
+
+    def running(self, state: SimplexState) -> jnp.ndarray:
+        """Whether a trip is due: an initial vertex left, an iteration half done, or an
+        active simplex."""
+        n1 = state.vertices.shape[1]
+        return (state.trip < n1) | ((state.trip - n1) % 2 == 1) | ~self.terminate(state)
 
     def terminate(self, state: SimplexState) -> jnp.ndarray:
         return (state.converged | (state.n_iters >= state.budget)).all()
@@ -222,15 +301,8 @@ def minimise(
     (``max_iters`` static or traced) and vmappable."""
     lower = jnp.asarray(lower, vertices.dtype)
     upper = jnp.asarray(upper, vertices.dtype)
-    state = solver.init(fn, vertices, lower, upper, args, budget=max_iters)
-
-    def cond(st):
-        return ~solver.terminate(st)
-
-    def body(st):
-        return solver.step(fn, st, lower, upper, args)
-
-    state = jax.lax.while_loop(cond, body, state)
+    state = solver.init(vertices, lower, upper, budget=max_iters)
+    state = jax.lax.while_loop(solver.running, lambda st: solver.step(fn, st, lower, upper, args), state)
     return solver.postprocess(state)
 
 
