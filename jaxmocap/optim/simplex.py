@@ -86,8 +86,8 @@ class BoundedNelderMead(eqx.Module):
     """Hyperparameters: reflection alpha, expansion gamma, contraction rho, shrink sigma
     (thesis: 1, 2, 0.5, 0.5) and the fractional-range tolerance ``rtol``.
 
-    The solver is driven one *trip* (one batched objective call) at a time: ``point``
-    gives the (S, n) points to evaluate, ``update`` takes their values.  The first n+1
+    The solver is driven one *trip* (one batched objective call) at a time
+    (:meth:`step`, which reads the simplex's geometry once per trip).  The first n+1
     trips evaluate the initial vertices, then every iteration takes two trips (phase A,
     phase B).  So a compiled loop holds the objective once, not three times (the
     vertices, phase A, phase B), and evaluates the same points in the same order."""
@@ -150,48 +150,42 @@ class BoundedNelderMead(eqx.Module):
         pb = jnp.where(expand[:, None], x_e, jnp.where(outside[:, None], x_oc, x_ic))
         return pb, expand, accept_r, outside
 
-    def point(self, state: SimplexState, lower, upper) -> jnp.ndarray:
-        """The (S, n) points the next trip evaluates: an initial vertex, then phase A (the
-        reflection, or the first stale vertex), phase B (expansion / contraction, or the
-        second stale vertex)."""
-        X = state.vertices
-        n1 = X.shape[1]
-        g = self._geometry(state, lower, upper)
-        pa = jnp.where(g.any_stale[:, None], X[g.rows, g.s0], g.x_r)
-        pb, _, _, _ = self._phase_b(g, state.f_first, lower, upper)
-        pb = jnp.where(g.any_stale[:, None], X[g.rows, g.s1], pb)
-        vertex = jax.lax.dynamic_index_in_dim(X, jnp.minimum(state.trip, n1 - 1), axis=1, keepdims=False)
-        phase_b = (state.trip - n1) % 2 == 1
-        return jnp.where(state.trip < n1, vertex, jnp.where(phase_b, pb, pa))
-
-    def update(self, state: SimplexState, fval, lower, upper) -> SimplexState:
-        """The state after the trip that evaluated ``point(state)`` to ``fval`` (S,)."""
+    def _phase(self, state: SimplexState):
+        """Whether the next trip evaluates an initial vertex, and whether it is phase B."""
         n1 = state.vertices.shape[1]
-        k = state.trip
-        # initial vertices
-        values0 = jnp.where(jnp.arange(n1)[None, :] == k, fval[:, None], state.values)
-        init = dataclasses.replace(state, values=values0, trip=k + 1,
-                                   converged=jnp.where(k == n1 - 1, self._converged(values0), state.converged))
-        # phase A keeps its value for phase B
-        first = dataclasses.replace(state, f_first=fval, trip=k + 1)
-        second = self._iterate(state, state.f_first, fval, lower, upper)
-        phase_b = (k - n1) % 2 == 1
-        pick = lambda a, b, c: jnp.where(k < n1, a, jnp.where(phase_b, c, b))  # noqa: E731
-        return jax.tree_util.tree_map(pick, init, first, second)
+        return state.trip < n1, (state.trip - n1) % 2 == 1
 
     def step(self, fn, state: SimplexState, lower, upper, args) -> SimplexState:
-        """One trip: evaluate ``point(state)`` with ``fn(points (S, n), args) -> (S,)``."""
-        return self.update(state, fn(self.point(state, lower, upper), args), lower, upper)
+        """One trip: evaluate this trip's points with ``fn(points (S, n), args) -> (S,)``
+        (an initial vertex; phase A: the reflection, or the first stale vertex; phase B:
+        expansion / contraction, or the second stale vertex) and take their values."""
+        g = self._geometry(state, lower, upper)
+        b = self._phase_b(g, state.f_first, lower, upper)
+        X = state.vertices
+        pa = jnp.where(g.any_stale[:, None], X[g.rows, g.s0], g.x_r)
+        pb = jnp.where(g.any_stale[:, None], X[g.rows, g.s1], b[0])
+        vertex = jax.lax.dynamic_index_in_dim(X, jnp.minimum(state.trip, X.shape[1] - 1), axis=1, keepdims=False)
+        initial, phase_b = self._phase(state)
+        fval = fn(jnp.where(initial, vertex, jnp.where(phase_b, pb, pa)), args)
 
-    def _iterate(self, state: SimplexState, fa, fb, lower, upper) -> SimplexState:
-        """The end of an iteration: phase A gave ``fa``, phase B ``fb``."""
+        k = state.trip
+        values0 = jnp.where(jnp.arange(X.shape[1])[None, :] == k, fval[:, None], state.values)
+        after_vertex = dataclasses.replace(state, values=values0, trip=k + 1, converged=jnp.where(
+            k == X.shape[1] - 1, self._converged(values0), state.converged))
+        after_a = dataclasses.replace(state, f_first=fval, trip=k + 1)  # kept for phase B
+        after_b = self._iterate(state, g, b, state.f_first, fval, lower, upper)
+        pick = lambda v, a, c: jnp.where(initial, v, jnp.where(phase_b, c, a))  # noqa: E731
+        return jax.tree_util.tree_map(pick, after_vertex, after_a, after_b)
+
+    def _iterate(self, state: SimplexState, g: _Geometry, b, fa, fb, lower, upper) -> SimplexState:
+        """The end of an iteration: phase A gave ``fa``, phase B (the point of ``b``,
+        :meth:`_phase_b` at ``fa``) gave ``fb``."""
         X, f = state.vertices, state.values
         S, n1, n = X.shape
         active = ~state.converged & (state.n_iters < state.budget)
-        g = self._geometry(state, lower, upper)
         rows, i_best, i_worst, any_stale = g.rows, g.i_best, g.i_worst, g.any_stale
         f_r, x_r = fa, g.x_r
-        pb, expand, accept_r, outside = self._phase_b(g, f_r, lower, upper)
+        pb, expand, accept_r, outside = b
 
         # --- normal update -------------------------------------------------------
         new_x = jnp.where((expand & (fb < f_r))[:, None], pb, x_r)
@@ -244,8 +238,8 @@ class BoundedNelderMead(eqx.Module):
     def running(self, state: SimplexState) -> jnp.ndarray:
         """Whether a trip is due: an initial vertex left, an iteration half done, or an
         active simplex."""
-        n1 = state.vertices.shape[1]
-        return (state.trip < n1) | ((state.trip - n1) % 2 == 1) | ~self.terminate(state)
+        initial, phase_b = self._phase(state)
+        return initial | phase_b | ~self.terminate(state)
 
     def terminate(self, state: SimplexState) -> jnp.ndarray:
         return (state.converged | (state.n_iters >= state.budget)).all()
