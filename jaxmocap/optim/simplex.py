@@ -20,7 +20,8 @@ The loop evaluates one batch per trip (the n+1 initial vertices, then phase A, p
 alternately), so the objective appears once in the compiled program.  With the
 renderer as the objective, XLA inlines one copy of it per simplex loop instead of three
 (the vertices, phase A, phase B): on 2 CPU cores the default registration program
-compiled in 35 s against 45 s, and a tracker's first frame took 45 s against 66 s.
+compiled in 35-40 s against 45 s, and a tracker's first frame took 45 s against 66 s
+(no gain in run time per frame was established).
 
 Every trial point is clipped into the box [lower, upper].  Convergence is the
 fractional range 2|f_worst - f_best| / (|f_worst| + |f_best| + tiny) < ``rtol`` (Press
