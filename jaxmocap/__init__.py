@@ -39,3 +39,4 @@ from .track import Session, Track, TrackerConfig, TrackingError, track
 from .costs import evaluate_poses
 from .calibrate import calibrate
 from . import render
+from . import sharding

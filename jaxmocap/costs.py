@@ -10,7 +10,9 @@
 Three entry points:
 
 * :func:`evaluate_poses` -- a batch (N, 20) from Python: chunked with ``lax.map`` so that
-  memory stays bounded, compiled once per (model, camera, config, batch size).
+  memory stays bounded, compiled once per (model, camera, config, batch size); with
+  ``mesh=`` (:func:`jaxmocap.sharding.batch_mesh`) the batch is split over several
+  devices.
 * :func:`evaluate_prepared` -- the same, pure JAX, for use inside the caller's own ``jit``
   (an optimiser's loop): give it a :class:`PreparedObservation` built once per frame.
 * :func:`soft_costs` -- one pose, differentiable (``RenderConfig.sigma > 0``).
@@ -111,7 +113,7 @@ def _one(angles, translation, shape, prepared, *, model, camera, config):
 
 
 def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, model: BodyModel, camera: Camera,
-                      shape=None, config: RenderConfig = RenderConfig()):
+                      shape=None, config: RenderConfig = RenderConfig(), mesh=None):
     """(F (N,), D_C (N,)) of a batch of poses, pure JAX (usable inside ``jit``/``vmap``).
 
     ``angles`` (N, 20) rad, ``translation`` (N, 3) or (3,) mm (HumanoidRoot, camera frame),
@@ -119,7 +121,21 @@ def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, mod
     population of shapes, as the calibration's population search draws).  Poses are
     rendered ``config.chunk_size`` at a time under ``vmap`` inside a ``lax.map``; N need
     not be a multiple of it.
+
+    ``mesh``: None, or a :func:`jaxmocap.sharding.batch_mesh` (a ``jax.sharding.Mesh``,
+    not a body mesh) to split the batch over its d devices: each device renders its own
+    contiguous block of the poses, ``config.chunk_size`` at a time (a trip of the
+    ``lax.map`` renders up to d x chunk_size poses; the observation is whole on every
+    device); the batch is padded with copies of its last pose and the padding cut off.
+    A pose's costs do not depend on the split.
     """
+    return _evaluate(angles, translation, prepared, model=model, camera=camera, shape=shape, config=config,
+                     mesh=mesh)
+
+
+def _evaluate(angles, translation, prepared, *, model, camera, shape, config, mesh, padded=False):
+    """:func:`evaluate_prepared`; with a mesh and ``padded``, the padded costs (split
+    over the mesh, the N poses' first) are returned uncut."""
     angles = jnp.asarray(angles, jnp.float32)
     if angles.ndim != 2 or angles.shape[-1] != N_ANGLES:
         raise ValueError(f"angles must be (N, {N_ANGLES}) radians in Table 2-1 order, got shape {angles.shape}")
@@ -134,6 +150,10 @@ def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, mod
     per_pose = shape is not None and shape.ndim == 3
     if shape is not None and shape.shape not in ((8, 3), (N, 8, 3)):
         raise ValueError(f"shape must be None, (8, 3) or (N, 8, 3) with N = {N}, got {shape.shape}")
+    if mesh is not None:
+        F, D = _evaluate_sharded(angles, translation, prepared, shape, per_pose, mesh=mesh, model=model,
+                                 camera=camera, config=config)
+        return (F, D) if padded else (F[:N], D[:N])
     c = int(min(config.chunk_size, max(N, 1)))
     n_chunks = -(-N // c)
     pad = n_chunks * c - N
@@ -153,31 +173,90 @@ def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, mod
     return F.reshape(-1)[:N], D.reshape(-1)[:N]
 
 
-@functools.partial(jax.jit, static_argnames=("model_key", "camera_key", "config"))
-def _evaluate_program(angles, translation, prepared, shape, *, model_key, camera_key, config: RenderConfig):
+def _evaluate_sharded(angles, translation, prepared, shape, per_pose, *, mesh, model, camera, config):
+    """:func:`evaluate_prepared` with the batch split over ``mesh``'s d devices: the
+    costs of the padded batch (n_pad,), split over the mesh.
+
+    The batch is padded to d blocks of m rows (:func:`jaxmocap.sharding.padded_length`,
+    the layout of :func:`jaxmocap.sharding.over_batch`), one block per device; each block
+    is padded on its own device to n_chunks x c rows, and trip j of the ``lax.map``
+    renders chunk j of every block: (d c,) poses split d ways.  The reshapes only
+    relabel each device's own rows: no pose moves between devices."""
+    from . import sharding
+
+    N = angles.shape[0]
+    n_pad = sharding.padded_length(N, mesh)
+    d = mesh.size
+    m = n_pad // d  # rows per device
+    c = int(min(config.chunk_size, m))  # poses per device per trip
+    n_chunks = -(-m // c)
+    prepared = sharding.constrain_replicated(prepared, mesh)
+    if shape is not None and not per_pose:
+        shape = sharding.constrain_replicated(shape, mesh)
+
+    def lay_out(x):  # (N, ...) -> (n_chunks, d c, ...): row (j, b c + k) is row k of chunk j of block b
+        rest = x.shape[1:]
+        x = sharding.split_batch(x, mesh).reshape(d, m, *rest)
+        x = sharding.constrain_batch(x, mesh)
+        if n_chunks * c > m:  # each block padded with copies of its own last row
+            x = jnp.concatenate([x, jnp.broadcast_to(x[:, -1:], (d, n_chunks * c - m, *rest))], axis=1)
+        x = x.reshape(d, n_chunks, c, *rest).swapaxes(0, 1).reshape(n_chunks, d * c, *rest)
+        return sharding.constrain_batch(x, mesh, axis=1)
+
+    def gather_back(y):  # (n_chunks, d c) -> (n_pad,), split like the padded batch
+        y = sharding.constrain_batch(y, mesh, axis=1).reshape(n_chunks, d, c).swapaxes(0, 1)
+        y = sharding.constrain_batch(y.reshape(d, n_chunks * c)[:, :m], mesh)
+        return sharding.constrain_batch(y.reshape(n_pad), mesh)
+
+    one = functools.partial(_one, model=model, camera=camera, config=config)
+    xs = (lay_out(angles), lay_out(translation)) + ((lay_out(shape),) if per_pose else ())
+    if per_pose:
+        f = jax.vmap(lambda a, t, s: one(a, t, s, prepared))
+    else:
+        f = jax.vmap(lambda a, t: one(a, t, shape, prepared))
+
+    def trip(x):
+        return f(*(sharding.constrain_batch(v, mesh) for v in x))
+
+    F, D = jax.lax.map(trip, xs)
+    return gather_back(F), gather_back(D)
+
+
+@functools.partial(jax.jit, static_argnames=("model_key", "camera_key", "config", "mesh"))
+def _evaluate_program(angles, translation, prepared, shape, *, model_key, camera_key, config: RenderConfig,
+                      mesh=None):
     """:func:`evaluate_prepared` compiled per (model structure, camera, render config,
-    shapes): jit's own cache, keyed by the static arguments' values."""
+    device mesh, shapes): jit's own cache, keyed by the static arguments' values.  With
+    a mesh the costs come back padded and split over it (the caller cuts them)."""
     from .mesh import model_of
 
-    return evaluate_prepared(angles, translation, prepared, model=model_of(model_key), camera=Camera(*camera_key),
-                             shape=shape, config=config)
+    return _evaluate(angles, translation, prepared, model=model_of(model_key), camera=Camera(*camera_key),
+                     shape=shape, config=config, mesh=mesh, padded=mesh is not None)
 
 
 def evaluate_poses(angles, translation, observation, *, model: BodyModel, camera: Camera, shape=None,
-                   config: RenderConfig = RenderConfig()):
+                   config: RenderConfig = RenderConfig(), mesh=None):
     """(F (N,), D_C (N,)) of a batch of poses against one observation (from Python).
 
     ``observation`` is an :class:`~jaxmocap.observation.Observation` or a
     :class:`PreparedObservation` (prepare it once per frame when calling repeatedly).
-    Compiled once per model, camera, config and batch size.  Inside your own ``jit`` use
-    :func:`evaluate_prepared`.
+    Compiled once per model, camera, config, device mesh and batch size.  Inside your
+    own ``jit`` use :func:`evaluate_prepared`.
+
+    ``mesh``: None (one device, as always), or a :func:`jaxmocap.sharding.batch_mesh`:
+    the poses (and per-pose shapes) are laid over its devices in equal blocks and
+    evaluated there in one jitted program (see :func:`evaluate_prepared`); the results
+    equal the unsplit ones, split over the mesh when N is a multiple of the device
+    count (else the padding is cut off and they are whole on each device).
     """
     prepared = observation if isinstance(observation, PreparedObservation) else prepare_observation(observation)
     angles = jnp.asarray(angles, jnp.float32)
     if angles.ndim == 1:
         angles = angles[None]
-    return _evaluate_program(angles, translation, prepared, None if shape is None else jnp.asarray(shape, jnp.float32),
-                             model_key=model.key, camera_key=camera.cache_key(), config=config)
+    F, D = _evaluate_program(angles, translation, prepared, None if shape is None else jnp.asarray(shape, jnp.float32),
+                             model_key=model.key, camera_key=camera.cache_key(), config=config, mesh=mesh)
+    N = angles.shape[0]
+    return (F, D) if F.shape[0] == N else (F[:N], D[:N])
 
 
 def soft_costs(angles, translation, observation, *, model: BodyModel, camera: Camera, shape=None,

@@ -35,6 +35,10 @@ thesis's heuristics, all particles evaluated in one batch.
   :class:`FilterInfo`, with the weighted mean and covariance of every joint centre
   over the particles (the per-joint uncertainty).
 
+* Several devices (``shard_particles``, :mod:`jaxmocap.sharding`): every cost
+  evaluation's particles split over ``jax.devices()``, the rest of the step whole on
+  each device.
+
 Resampling functions follow blackjax's form: ``(key, log_weights, num) -> ancestors``.
 """
 
@@ -142,6 +146,14 @@ class ParticleFilterConfig:
     prior_mix: float = 0.1
     #: the frame's estimate: "best" (the heaviest particle) or "mean" (weighted mean)
     estimate: str = "best"
+    #: split every cost evaluation's particles over all of ``jax.devices()``
+    #: (:mod:`jaxmocap.sharding`: a 1-D mesh over the batch, each device rendering its own
+    #: block; the results equal the unsplit ones).  Off by default rather than automatic
+    #: with several devices: the compiled program and the saved config then say how a run
+    #: was made whatever the process's device count, and on one CPU, host devices
+    #: (``--xla_force_host_platform_device_count``) share its cores: measure before
+    #: turning it on there.
+    shard_particles: bool = False
     seed: int = 0
 
     def compiled(self) -> "ParticleFilterConfig":
@@ -191,9 +203,17 @@ class FilterInfo(eqx.Module):
 
 
 def init_state(q0, cfg: ParticleFilterConfig) -> FilterState:
+    """All particles at ``q0`` (23,), equal weights.  With ``cfg.shard_particles`` the
+    state is whole on each of ``jax.devices()``, where :func:`filter_step` returns it, so
+    that a jitted step sees the same placement every frame (one compilation)."""
     q0 = jnp.asarray(q0, jnp.float32)
     N = cfg.n_particles
-    return FilterState(jnp.broadcast_to(q0, (N, N_PARAMS)), jnp.zeros(N), jax.random.PRNGKey(cfg.seed))
+    state = FilterState(jnp.broadcast_to(q0, (N, N_PARAMS)), jnp.zeros(N), jax.random.PRNGKey(cfg.seed))
+    if cfg.shard_particles:
+        from .sharding import batch_mesh, replicated
+
+        state = jax.device_put(state, replicated(batch_mesh()))
+    return state
 
 
 def motion_measures(labels_prev, labels_now, parts_prev) -> np.ndarray:
@@ -282,8 +302,21 @@ def filter_step(state: FilterState, obs, moved, lower, upper, *, cost_fn, cfg: P
     :func:`moved_parts` (all True disables partitioned sampling); ``lower``/``upper``
     (23,) the box; ``body``: (shape (8, 3), :class:`~jaxmocap.body.Proportions`) of the
     model, needed by the jumps and for the joints' moments.  Jittable (N and the family
-    capacity are static)."""
+    capacity are static).
+
+    With ``cfg.shard_particles`` every ``cost_fn`` call (the weighing and the simplices'
+    trips) gets its points split over all of ``jax.devices()``
+    (:func:`jaxmocap.sharding.over_batch`: padded to a multiple of the device count);
+    a renderer cost keeps the split with ``make_cost_fns(..., mesh=batch_mesh())``, as
+    the particle filter tracker builds it.  The new state is then whole on each device,
+    as :func:`init_state` places it."""
     N = cfg.n_particles
+    mesh = None
+    if cfg.shard_particles:
+        from .sharding import batch_mesh, constrain_replicated, over_batch
+
+        mesh = batch_mesh()
+        cost_fn = over_batch(cost_fn, mesh)
     key, k_res, k_diff = jax.random.split(state.key, 3)
     k_move = jax.random.fold_in(k_diff, 1)  # (the moves' key: the other draws stay as they were without them)
     if cfg.deterministic_resampling:
@@ -356,4 +389,7 @@ def filter_step(state: FilterState, obs, moved, lower, upper, *, cost_fn, cfg: P
     moments = _joint_moments(x, w, body) if body is not None else (None, None)
     info = FilterInfo(estimate=best if cfg.estimate == "best" else mean, best=best, mean=mean, F=F, D=D,
                       ancestors=anc, n_simplices=n_simplices, joints_mean_mm=moments[0], joints_cov_mm2=moments[1])
-    return FilterState(x, logw, key), info
+    state = FilterState(x, logw, key)
+    if mesh is not None:  # placed as init_state places it
+        state = constrain_replicated(state, mesh)
+    return state, info

@@ -155,9 +155,11 @@ def box_around(translation_prev, box_mm: float):
     return lower, upper
 
 
-def make_cost_fns(model: BodyModel, camera: Camera, shape, render_config):
+def make_cost_fns(model: BodyModel, camera: Camera, shape, render_config, mesh=None):
     """Batched objectives (points (S, 23), obs) -> (S,) for the region and edge steps.
-    ``obs`` is a :class:`jaxmocap.costs.PreparedObservation` (prepare it once per frame)."""
+    ``obs`` is a :class:`jaxmocap.costs.PreparedObservation` (prepare it once per frame).
+    ``mesh``: None, or a :func:`jaxmocap.sharding.batch_mesh` to split each batch's
+    rendering over its devices (``evaluate_prepared(mesh=...)``)."""
     from .costs import evaluate_prepared
     from .render import RenderConfig
 
@@ -165,7 +167,7 @@ def make_cost_fns(model: BodyModel, camera: Camera, shape, render_config):
 
     def both(points, obs):
         a, t = unpack(points)
-        return evaluate_prepared(a, t, obs, model=model, camera=camera, shape=shape, config=rc)
+        return evaluate_prepared(a, t, obs, model=model, camera=camera, shape=shape, config=rc, mesh=mesh)
 
     def region(points, obs):
         return both(points, obs)[0]

@@ -37,10 +37,15 @@ class ParticleFilterState(eqx.Module):
 def _filter_program(state, obs, moved, translation_prev, shape, *, model_key, camera_key,
                     config: ParticleFilterConfig, box_mm: float, render: RenderConfig):
     """One filter step, compiled per (model structure, camera, filter config, the
-    translation box, render config)."""
+    translation box, render config).  With ``config.shard_particles`` the renderer
+    splits every batch over all of ``jax.devices()`` (in the layout ``filter_step`` lays
+    the particles out in, :func:`jaxmocap.sharding.over_batch`)."""
+    from ..sharding import batch_mesh
+
     lower, upper = box_around(translation_prev, box_mm)
     model = model_of(model_key)
-    _, _, both = make_cost_fns(model, Camera(*camera_key), shape, render)
+    mesh = batch_mesh() if config.shard_particles else None
+    _, _, both = make_cost_fns(model, Camera(*camera_key), shape, render, mesh=mesh)
     return filter_step(state, prepare_observation(obs), moved, lower, upper, cost_fn=both, cfg=config,
                        body=(shape, model.proportions))
 
