@@ -9,9 +9,11 @@ development set and the GRETA-style four.
                                    [--only NAME,NAME] [--out results/ablation]
 
 Every run is :func:`experiments.accuracy.run_tracker` (``jaxmocap.track`` with the
-variant's config, the first frame calibrated, 320x240 frames at 160x120); each result
-is written as it finishes (``OUT/runs/VARIANT/CLIP.json``) and a rerun skips finished
-ones, so an interrupted study loses nothing.  The table (``OUT/ablation.md``) and the
+variant's config, the first frame calibrated, 320x240 frames at 160x120), one job of
+:mod:`jaxmocap.studies` per (variant, clip) on a local process pool (``--workers``) or a
+Ray cluster (``--ray ADDRESS``); each result is written as it finishes
+(``OUT/runs/VARIANT/CLIP.json``) and a rerun skips finished ones, so an interrupted
+study loses nothing.  The table (``OUT/ablation.md``) and the
 plots (``OUT/ablation.png``: error and time per frame of every variant;
 ``OUT/particles.png``: against the number of particles) are made from the stored
 results alone.
@@ -21,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
@@ -69,6 +70,30 @@ def tracker_config(filter_config):
     import jaxmocap as jm
 
     return jm.TrackerConfig(particle_filter=filter_config, progress=False)
+
+
+def variant_job(variant: str, filter_config: dict, clip: dict, frames: int | None = None) -> dict:
+    """A study job: one variant (its ParticleFilterConfig as JSON) on one clip."""
+    import accuracy
+
+    from jaxmocap.filter import ParticleFilterConfig
+    from jaxmocap.serialize import from_json
+
+    cfg = from_json(ParticleFilterConfig, filter_config)
+    row = accuracy.run_tracker(variant, tracker_config(cfg), clip, frames)
+    row["particles"] = cfg.n_particles
+    row["filter_config"] = dataclasses.asdict(cfg)
+    return row
+
+
+def jobs(names: list[str], todo: list[dict], frames: int | None) -> list:
+    from jaxmocap.serialize import to_json
+    from jaxmocap.studies import Job
+
+    every = variants()
+    return [Job(f"{name}/{clip['name']}", "ablation:variant_job",
+                dict(variant=name, filter_config=to_json(every[name]), clip=clip, frames=frames), path=(str(HERE),))
+            for name in names for clip in todo]
 
 
 def table(results: list[dict], names: list[str]) -> str:
@@ -132,6 +157,8 @@ def plot(results: list[dict], names: list[str], out: Path) -> None:
 def main(argv=None) -> int:
     import accuracy
 
+    from jaxmocap import studies
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--devset", default="data/devset")
     ap.add_argument("--split", default="validation", choices=("all", "validation", "test"))
@@ -140,7 +167,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="at most N frames per clip")
     ap.add_argument("--only", default="", help="comma-separated variant names (default: all)")
     ap.add_argument("--out", default="results/ablation")
-    ap.add_argument("--force", action="store_true")
+    studies.add_arguments(ap)
     args = ap.parse_args(argv)
     out = Path(args.out)
     todo = accuracy.clips(args)
@@ -149,22 +176,7 @@ def main(argv=None) -> int:
     unknown = [n for n in names if n not in every]
     if unknown:
         raise SystemExit(f"--only: unknown variants {', '.join(unknown)}; known: {', '.join(every)}")
-    for name in names:
-        cfg = tracker_config(every[name])
-        for clip in todo:
-            p = out / "runs" / name / f"{clip['name']}.json"
-            if p.exists() and not args.force:
-                continue
-            row = accuracy.run_tracker(name, cfg, clip, args.frames)
-            row["particles"] = every[name].n_particles
-            row["filter_config"] = dataclasses.asdict(every[name])
-            p.parent.mkdir(parents=True, exist_ok=True)
-            p.write_text(json.dumps(row) + "\n")
-            print(f"{name:18s} {clip['name']:40s} {row['status']:10s} {accuracy._fmt(row.get('root_relative_mm'))} mm "
-                  f"{accuracy._fmt(row.get('seconds_per_frame'), 3)} s/frame", flush=True)
-    clipnames = {c["name"] for c in todo}
-    results = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*.json"))]
-    results = [r for r in results if r["clip"] in clipnames and r["tracker"] in names]
+    results = [r["result"] for r in studies.run_from_args(jobs(names, todo, args.frames), out, args)]
     md = table(results, names)
     (out / "ablation.md").write_text(md)
     plot(results, names, out)

@@ -11,10 +11,12 @@ Every tracker runs as a user would call it: ``jaxmocap.track(frames, camera=...,
 background=...)`` with its default settings, the first frame calibrated (no true pose
 given), the frames at their own size (320x240) and the working size 160x120.  A clip
 whose start fails (no face, the calibration) counts as a start failure.  Each run's
-result is written as it finishes (``OUT/runs/TRACKER/CLIP.json``) and a rerun skips the
-finished ones (``--force`` redoes them); the table (``OUT/accuracy.md``, ``.json``) and
-the plots of the error over time (``OUT/error_over_time.png``) are made from the stored
-results alone.
+(tracker, clip) pair is a job of :mod:`jaxmocap.studies`: run on a local process pool
+(``--workers``, default one per core) or a Ray cluster (``--ray ADDRESS``), each result
+written as it finishes (``OUT/runs/TRACKER/CLIP.json``) and a rerun skips the finished
+ones (``--force`` redoes them); the table (``OUT/accuracy.md``, ``.json``) and the plots
+of the error over time (``OUT/error_over_time.png``) are made from the stored results
+alone.
 
 ``--peer mediapipe`` installs ``mediapipe==0.10.21`` into a virtual environment of its
 own (``--peer-venv``, default ``~/.cache/jaxmocap/mediapipe-0.10.21``; never a
@@ -107,10 +109,6 @@ def clips(args) -> list[dict]:
     return out
 
 
-def _result_path(out: Path, tracker: str, clip: str) -> Path:
-    return out / "runs" / tracker / f"{clip}.json"
-
-
 def run_start(config, clip: dict) -> dict:
     """Only the start of a clip: the frames pushed until the first estimate (the face
     search, the calibration and one step), or the error that ended it."""
@@ -168,6 +166,36 @@ def run_tracker(name: str, config, clip: dict, frames: int | None) -> dict:
     return row
 
 
+def tracker_job(tracker: str, config: dict, clip: dict, frames: int | None = None) -> dict:
+    """A study job: :func:`run_tracker` with the config as JSON (``serialize.to_json``)."""
+    import jaxmocap as jm
+    from jaxmocap.serialize import from_json
+
+    return run_tracker(tracker, from_json(jm.TrackerConfig, config), clip, frames)
+
+
+def start_job(config: dict, clip: dict) -> dict:
+    """A study job: :func:`run_start` with the config as JSON."""
+    import warnings
+
+    import jaxmocap as jm
+    from jaxmocap.serialize import from_json
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return run_start(from_json(jm.TrackerConfig, config), clip)
+
+
+def tracker_jobs(configs: dict, todo: list[dict], frames: int | None, prefix: str = "") -> list:
+    """One job per (tracker, clip): its result under ``runs/PREFIX/TRACKER/CLIP.json``."""
+    from jaxmocap.serialize import to_json
+    from jaxmocap.studies import Job
+
+    return [Job(f"{prefix}{t}/{clip['name']}", "accuracy:tracker_job",
+                dict(tracker=t, config=to_json(cfg), clip=clip, frames=frames), path=(str(HERE),))
+            for t, cfg in configs.items() for clip in todo]
+
+
 # --- MediaPipe --------------------------------------------------------------------------
 
 def mediapipe_python(venv: Path) -> Path:
@@ -180,45 +208,44 @@ def mediapipe_python(venv: Path) -> Path:
     return py
 
 
-def run_mediapipe(py: Path, todo: list[dict], out: Path, frames: int | None) -> list[dict]:
+def mediapipe_job(venv: str, clip: dict, frames: int | None = None) -> dict:
+    """A study job: MediaPipe Pose (its own venv, a subprocess) on one clip, scored as the
+    trackers are (shoulder midpoints aligned; no absolute error)."""
+    import tempfile
+
     import jaxmocap as jm
     from jaxmocap.body import EVAL_JOINTS
     from jaxmocap.evaluate import motion_errors
 
-    tmp = out / "runs" / "mediapipe" / "landmarks.npz"
-    tmp.parent.mkdir(parents=True, exist_ok=True)
-    subprocess.run([str(py), str(HERE / "peers" / "mediapipe_pose.py"), str(tmp)] + [c["path"] for c in todo],
-                   check=True)
-    lm = np.load(tmp)
-    rows = []
+    py = mediapipe_python(Path(venv))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "landmarks.npz"
+        subprocess.run([str(py), str(HERE / "peers" / "mediapipe_pose.py"), str(path), clip["path"]], check=True)
+        lm = dict(np.load(path))
     names = tuple(MP_JOINTS)
-    for i, clip in enumerate(todo):
-        seq = jm.load_sequence(clip["path"])
-        T = seq.n_frames if frames is None else min(frames, seq.n_frames)
-        det = lm[f"{i}_detected"][:T]
-        row = dict(tracker="mediapipe", clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
-        if not det.any():
-            row.update(status="start_failed", error="MediaPipe found no pose in any frame")
-            rows.append(row)
-            continue
-        world = lm[f"{i}_world"][:T, list(MP_JOINTS.values())] * 1000.0
-        uv = lm[f"{i}_image"][:T][:, [{"l_elbow": 13, "l_wrist": 15, "r_elbow": 14, "r_wrist": 16}[j]
-                                      for j in EVAL_JOINTS]]
-        first = int(np.argmax(det))
-        for t in range(T):  # frames without a detection hold the last one (the first before it)
-            if not det[t]:
-                src = first if t < first else t - 1
-                world[t], uv[t] = world[src], uv[src]
-        err = motion_errors(world, seq.joints[:T], est_names=names, true_names=seq.joint_names, camera=seq.camera,
-                            est_uv_px=uv, absolute=False)
-        err.mistracked |= ~det
-        secs = lm[f"{i}_seconds"][:T]
-        row.update(status="complete", **err.summary_dict(), start_frame=first, tracked_frames=int(det.sum()),
-                   undetected_frames=int((~det).sum()), seconds_per_frame=float(np.median(secs[1:])),
-                   fps=float(1.0 / np.median(secs[1:])), frame_index=list(range(T)),
-                   root_relative_per_frame=err.root_relative_mm.round(1).tolist())
-        rows.append(row)
-    return rows
+    seq = jm.load_sequence(clip["path"])
+    T = seq.n_frames if frames is None else min(frames, seq.n_frames)
+    det = lm["0_detected"][:T]
+    row = dict(tracker="mediapipe", clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
+    if not det.any():
+        row.update(status="start_failed", error="MediaPipe found no pose in any frame")
+        return row
+    world = lm["0_world"][:T, list(MP_JOINTS.values())] * 1000.0
+    uv = lm["0_image"][:T][:, [{"l_elbow": 13, "l_wrist": 15, "r_elbow": 14, "r_wrist": 16}[j] for j in EVAL_JOINTS]]
+    first = int(np.argmax(det))
+    for t in range(T):  # frames without a detection hold the last one (the first before it)
+        if not det[t]:
+            src = first if t < first else t - 1
+            world[t], uv[t] = world[src], uv[src]
+    err = motion_errors(world, seq.joints[:T], est_names=names, true_names=seq.joint_names, camera=seq.camera,
+                        est_uv_px=uv, absolute=False)
+    err.mistracked |= ~det
+    secs = lm["0_seconds"][:T]
+    row.update(status="complete", **err.summary_dict(), start_frame=first, tracked_frames=int(det.sum()),
+               undetected_frames=int((~det).sum()), seconds_per_frame=float(np.median(secs[1:])),
+               fps=float(1.0 / np.median(secs[1:])), frame_index=list(range(T)),
+               root_relative_per_frame=err.root_relative_mm.round(1).tolist())
+    return row
 
 
 # --- table and plots -----------------------------------------------------------------------
@@ -296,6 +323,9 @@ def plot(results: list[dict], path: Path) -> None:
 
 
 def main(argv=None) -> int:
+    from jaxmocap import studies
+    from jaxmocap.serialize import to_json
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--devset", default="data/devset", help="the development set (make_devset.py); '' for none")
     ap.add_argument("--split", default="all", choices=("all", "validation", "test"))
@@ -310,26 +340,22 @@ def main(argv=None) -> int:
     ap.add_argument("--peer-venv", default=os.path.expanduser("~/.cache/jaxmocap/mediapipe-0.10.21"))
     ap.add_argument("--frames", type=int, default=None, help="at most N frames per clip")
     ap.add_argument("--out", default="results/accuracy")
-    ap.add_argument("--force", action="store_true", help="redo finished runs")
     ap.add_argument("--start-only", action="store_true",
                     help="only start each clip (face search, calibration, one step) with the default tracker; "
                     "writes OUT/starts.json")
+    studies.add_arguments(ap)
     args = ap.parse_args(argv)
     out = Path(args.out)
     todo = clips(args)
     configs = add_variants(tracker_configs(args.particles), args.variant)
     if args.start_only:
-        import warnings
-
-        rows = []
-        for clip in todo:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                rows.append(run_start(configs["registration"], clip))
-            r = rows[-1]
+        jobs = [studies.Job(f"start/{clip['name']}", "accuracy:start_job",
+                            dict(config=to_json(configs["registration"]), clip=clip), path=(str(HERE),))
+                for clip in todo]
+        rows = [r["result"] for r in studies.run_from_args(jobs, out, args)]
+        for r in rows:
             print(f"{r['clip']:40s} {r['status']:12s} frame {r.get('start_frame')} {r.get('face_source')}  depth "
                   f"{_fmt(100 * r['depth_error'] if 'depth_error' in r else None)}%  {r.get('error', '')}", flush=True)
-        out.mkdir(parents=True, exist_ok=True)
         (out / "starts.json").write_text(json.dumps(rows, indent=1) + "\n")
         failed = [r["clip"] for r in rows if r["status"] != "started"]
         print(f"{len(rows) - len(failed)} of {len(rows)} clips started; failed: {', '.join(failed) or 'none'}")
@@ -338,26 +364,13 @@ def main(argv=None) -> int:
     for t in wanted:
         if t not in configs:
             raise SystemExit(f"--trackers: unknown tracker {t!r}; choose from {', '.join(configs)}")
-    for t in wanted:
-        for clip in todo:
-            p = _result_path(out, t, clip["name"])
-            if p.exists() and not args.force:
-                continue
-            row = run_tracker(t, configs[t], clip, args.frames)
-            p.parent.mkdir(parents=True, exist_ok=True)
-            p.write_text(json.dumps(row) + "\n")
-            print(f"{t:12s} {clip['name']:40s} {row['status']:12s} "
-                  f"{_fmt(row.get('root_relative_mm'))} mm  {_fmt(row.get('fps'))} fps", flush=True)
+    jobs = tracker_jobs({t: configs[t] for t in wanted}, todo, args.frames)
     if args.peer == "mediapipe":
-        missing = [c for c in todo if args.force or not _result_path(out, "mediapipe", c["name"]).exists()]
-        if missing:
-            for row in run_mediapipe(mediapipe_python(Path(args.peer_venv)), missing, out, args.frames):
-                _result_path(out, "mediapipe", row["clip"]).write_text(json.dumps(row) + "\n")
-                print(f"{'mediapipe':12s} {row['clip']:40s} {row['status']:12s} "
-                      f"{_fmt(row.get('root_relative_mm'))} mm", flush=True)
-    names = {c["name"] for c in todo}
-    results = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*.json"))]
-    results = [r for r in results if r["clip"] in names]
+        venv = Path(args.peer_venv)
+        mediapipe_python(venv)  # made here, once, before the jobs use it
+        jobs += [studies.Job(f"mediapipe/{clip['name']}", "accuracy:mediapipe_job",
+                             dict(venv=str(venv), clip=clip, frames=args.frames), path=(str(HERE),)) for clip in todo]
+    results = [r["result"] for r in studies.run_from_args(jobs, out, args)]
     md, overall = table(results)
     (out / "accuracy.md").write_text(md)
     (out / "accuracy.json").write_text(json.dumps(dict(overall=overall, runs=[

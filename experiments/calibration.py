@@ -48,7 +48,10 @@ prior over the bones, head/body silhouettes in the shape step, pose and shape to
 by the simplex, arm proposals, a neck, tapered limbs, paddle hands): their commands and
 figures are in the README's history (Calibration) and this file's git history.
 
-Writes ``results/calibration/calibration.json`` and prints the table.
+Each (subject, distance) is a job of :mod:`jaxmocap.studies` (``--workers``, ``--ray
+ADDRESS``; stored under ``OUT/runs/``, a rerun skips finished ones).  Writes
+``OUT/calibration.json`` (default ``results/calibration``) from the stored results and
+prints the table.
 """
 
 from __future__ import annotations
@@ -270,7 +273,20 @@ def calibration_config(d: dict) -> CalibrationConfig:
     return from_json(CalibrationConfig, d, "--config")
 
 
+def calibration_job(subject_seed: int, distance_mm: float, observations: str, size: list, first_pose: str,
+                    config: dict, prior_size: bool) -> dict:
+    """A study job: one subject at one distance; a failed calibration is a result too."""
+    try:
+        return run_one(subject_seed, distance_mm, observations, tuple(size), first_pose, None,
+                       calibration_config(config), prior_size)
+    except Exception as e:
+        return dict(subject_seed=subject_seed, distance_mm=distance_mm, error=f"{type(e).__name__}: {e}")
+
+
 def main(argv=None):
+    from jaxmocap import studies
+    from jaxmocap.serialize import to_json
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--subjects", type=int, default=6)
     ap.add_argument("--distances", default="1000,1250,1500,1750,2000")
@@ -291,28 +307,28 @@ def main(argv=None):
                     help="CalibrationConfig.trunk_below_vl5_mm: the calibration's model's trunk reaches this far "
                          "below vl5 (mm; default: the model's own, 320)")
     ap.add_argument("--out", default="results/calibration")
+    studies.add_arguments(ap)
     args = ap.parse_args(argv)
     config = calibration_config(json.loads(args.config))
     if args.trunk_below_vl5 is not None:
         config = dataclasses.replace(config, trunk_below_vl5_mm=args.trunk_below_vl5)
-    model = jm.default_model()
-    size = tuple(int(v) for v in args.size.split("x"))
-    rows = []
-    for s in range(args.subjects):
-        for d in (float(v) for v in args.distances.split(",")):
-            try:
-                r = run_one(s, d, args.observations, size, args.first_pose, model, config, args.prior_size)
-            except Exception as e:  # a failed calibration is a result too
-                r = dict(subject_seed=s, distance_mm=d, error=f"{type(e).__name__}: {e}")
-                print(f"subject {s} at {d:.0f} mm: FAILED {r['error']}")
-                rows.append(r)
-                continue
-            rows.append(r)
-            le = np.abs(list(r["length_err_pct"].values()))
-            print(f"subject {s} at {d:5.0f} mm: lengths |err| mean {le.mean():4.1f} % max {le.max():4.1f} %, "
-                  f"depth {r['depth_err_mm']:+6.0f} mm ({r['depth_err_pct']:+5.1f} %), arms rel. shoulders "
-                  f"{r['arm_err_rel_shoulders_mm']:5.1f} mm, F {r['residual']:.3f} (true pose: {r['F_true_pose_default_shape']:.3f} "
-                  f"default shape, {r['F_true_pose_subject_shape']:.3f} own proportions), {r['seconds']:.1f} s")
+    size = [int(v) for v in args.size.split("x")]
+    jobs = [studies.Job(f"s{s}_d{int(d)}", "calibration:calibration_job",
+                        dict(subject_seed=s, distance_mm=d, observations=args.observations, size=size,
+                             first_pose=args.first_pose, config=to_json(config), prior_size=args.prior_size),
+                        path=(str(Path(__file__).resolve().parent),))
+            for s in range(args.subjects) for d in (float(v) for v in args.distances.split(","))]
+    rows = [rec["result"] for rec in studies.run_from_args(jobs, args.out, args)]
+    for r in rows:
+        s, d = r["subject_seed"], r["distance_mm"]
+        if "error" in r:
+            print(f"subject {s} at {d:.0f} mm: FAILED {r['error']}")
+            continue
+        le = np.abs(list(r["length_err_pct"].values()))
+        print(f"subject {s} at {d:5.0f} mm: lengths |err| mean {le.mean():4.1f} % max {le.max():4.1f} %, "
+              f"depth {r['depth_err_mm']:+6.0f} mm ({r['depth_err_pct']:+5.1f} %), arms rel. shoulders "
+              f"{r['arm_err_rel_shoulders_mm']:5.1f} mm, F {r['residual']:.3f} (true pose: {r['F_true_pose_default_shape']:.3f} "
+              f"default shape, {r['F_true_pose_subject_shape']:.3f} own proportions), {r['seconds']:.1f} s")
     ok = [r for r in rows if "error" not in r]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -2,9 +2,12 @@
 on the four GRETA-style sequences, fit the quadratic error surface (3.19) and derive the
 optimal allocation curve (3.24).
 
-Every grid point is an independent single-hypothesis tracker; all of them run side by
-side as one batch of simplices with per-simplex budgets (same results as running them
-one by one, one compiled program).  Writes under ``--out`` (default
+Every (sequence, grid point) is an independent single-hypothesis tracker and a job of
+:mod:`jaxmocap.studies` (``--workers``, default one per core; ``--ray ADDRESS``): the
+budgets are arguments of one compiled step, so each worker compiles once, and each job
+is stored as it finishes (``OUT/runs/SEQUENCE/R<x>_E<y>.json``; a rerun skips finished
+ones).  rho_R and rho_E are measured first, alone, in this process
+(``OUT/runs/rho.json``).  Writes under ``--out`` (default
 ``results/allocation``): ``grid.json`` (per sequence and grid point: mean F, D_C,
 mistracked frames, 2-D/3-D elbow and wrist errors), ``timing.json`` (rho_R, rho_E),
 ``allocation.json`` (the fitted curve, also copied to ``jaxmocap/data/`` with
@@ -89,50 +92,79 @@ def measure_rho(model, camera, obs, q0, rc, lo=30, hi=150, repeats=7):
     return rho_r, rho_e
 
 
-def sweep(args, model, rc):
-    """Track every sequence with every grid point's budgets; returns (results, grid, xs, ys, rho)."""
+_STEPS = {}
+
+
+def _step_for(camera, cfg):
+    """One compiled step per (camera, config) in this process: the study's jobs share it."""
+    key = (camera.cache_key(), cfg)
+    if key not in _STEPS:
+        _STEPS[key] = make_batch_step(jm.default_model(), camera, cfg, RenderConfig())
+    return _STEPS[key]
+
+
+def grid_point_job(gesture: str, region_iters: int, edge_iters: int, max_region: int, max_edge: int, frames: int,
+                   frontend: str) -> dict:
+    """A study job: one grid point's tracker on one sequence (a batch of one of the step
+    that takes per-tracker budgets, so every grid point runs the same compiled program)."""
     from jaxmocap.synth import make_sequence
+
+    seq = make_sequence(gesture, seed=0, n_frames=frames)
+    obs = observations_for(seq, frontend)
+    step = _step_for(seq.camera, RegistrationConfig(region_iters=max_region, edge_iters=max_edge))
+    q = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))[None]
+    xb, yb = jnp.array([region_iters]), jnp.array([edge_iters])
+    Q, F, D = [], [], []
+    for i in range(seq.n_frames):
+        q, f, d = step(q, obs[i], xb, yb)
+        Q.append(np.asarray(q[0])); F.append(float(f[0])); D.append(float(d[0]))
+    Q, F, D = np.stack(Q), np.array(F), np.array(D)
+    joints = np.asarray(jax.jit(jax.vmap(lambda qq: jm.joints_cam_mm(qq[:20], qq[20:])))(jnp.asarray(Q)))
+    e = joint_errors(joints, seq.joints, seq.camera, true_names=seq.joint_names, region_residual=F, edge_residual=D)
+    return dict(region_iters=region_iters, edge_iters=edge_iters, mean_F=float(F.mean()), mean_D=float(D.mean()),
+                mistracked=e.mistracked_frames, lost=e.lost_frames, err_2d_px=e.mean_2d_px, err_3d_mm=e.mean_3d_mm)
+
+
+def rho_job(gesture: str, frontend: str) -> dict:
+    """A study job: rho_R and rho_E (ms per iteration) on the sequence's first frame."""
+    from jaxmocap.synth import make_sequence
+
+    seq = make_sequence(gesture, seed=0, n_frames=1)
+    obs = observations_for(seq, frontend)
+    q0 = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))
+    rho = measure_rho(jm.default_model(), seq.camera, obs[0], q0, RenderConfig())
+    return dict(rho_region_ms=rho[0], rho_edge_ms=rho[1], gesture=gesture, frontend=frontend)
+
+
+def sweep(args):
+    """Track every sequence with every grid point's budgets; returns (results, grid, xs, ys, rho)."""
+    from jaxmocap import studies
 
     xs = [int(v) for v in args.region.split(",")]
     ys = [int(v) for v in args.edge.split(",")]
     grid = [(x, y) for x in xs for y in ys if x + y > 0]
+    gestures = args.gestures.split(",")
     cfg = RegistrationConfig(region_iters=max(xs), edge_iters=max(ys))
-    xb = jnp.array([g[0] for g in grid])
-    yb = jnp.array([g[1] for g in grid])
+    here = (str(Path(__file__).resolve().parent),)
+    rho_rec = studies.run_from_args([studies.Job("rho", "iteration_allocation:rho_job",
+                                                 dict(gesture=gestures[0], frontend=args.frontend), path=here)],
+                                    args.out, argparse.Namespace(**{**vars(args), "workers": 0, "ray": None}))
+    if not rho_rec:
+        raise SystemExit(f"measuring rho failed: see {Path(args.out) / 'runs' / 'rho.json'}")
+    rho = (rho_rec[0]["result"]["rho_region_ms"], rho_rec[0]["result"]["rho_edge_ms"])
+    print(f"rho_R = {rho[0]:.3f} ms per region iteration, rho_E = {rho[1]:.3f} ms per edge iteration")
+    jobs = [studies.Job(f"{g}/R{x}_E{y}", "iteration_allocation:grid_point_job",
+                        dict(gesture=g, region_iters=x, edge_iters=y, max_region=max(xs), max_edge=max(ys),
+                             frames=args.frames, frontend=args.frontend), path=here)
+            for g in gestures for x, y in grid]
+    t = time.perf_counter()
+    recs = studies.run_from_args(jobs, args.out, args)
+    print(f"{len(recs)} of {len(jobs)} grid-point runs stored; this run took {time.perf_counter() - t:.0f} s")
+    if len(recs) < len(jobs):
+        raise SystemExit("some grid points failed (their errors are stored); rerun to complete the sweep")
     results = {"grid": grid, "config": dataclasses.asdict(cfg), "frames": args.frames, "frontend": args.frontend,
-               "sequences": {}}
-    rho = None
-    steps = {}  # one compiled step per camera (the sequences share one)
-    for gesture in args.gestures.split(","):
-        seq = make_sequence(gesture, seed=0, n_frames=args.frames)
-        obs = observations_for(seq, args.frontend)
-        cam = seq.camera
-        key = cam.cache_key()
-        if key not in steps:
-            steps[key] = make_batch_step(model, cam, cfg, rc)
-        step = steps[key]
-        q0 = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))
-        if rho is None:
-            rho = measure_rho(model, cam, obs[0], q0, rc)
-            print(f"rho_R = {rho[0]:.3f} ms per region iteration, rho_E = {rho[1]:.3f} ms per edge iteration")
-        q = jnp.broadcast_to(q0, (len(grid), q0.shape[0]))
-        Q, F, D = [], [], []
-        t = time.perf_counter()
-        for i in range(seq.n_frames):
-            q, f, d = step(q, obs[i], xb, yb)
-            Q.append(np.asarray(q)); F.append(np.asarray(f)); D.append(np.asarray(d))
-        print(f"{gesture}: {seq.n_frames} frames x {len(grid)} trackers in {time.perf_counter() - t:.1f} s")
-        Q, F, D = np.stack(Q, 1), np.stack(F, 1), np.stack(D, 1)  # (G, T, ...)
-        rows = []
-        fk = jax.jit(jax.vmap(lambda qq: jm.joints_cam_mm(qq[:20], qq[20:])))
-        for g in range(len(grid)):
-            joints = np.asarray(fk(jnp.asarray(Q[g])))
-            e = joint_errors(joints, seq.joints, cam, true_names=seq.joint_names, region_residual=F[g],
-                             edge_residual=D[g])
-            rows.append(dict(region_iters=grid[g][0], edge_iters=grid[g][1], mean_F=float(F[g].mean()),
-                             mean_D=float(D[g].mean()), mistracked=e.mistracked_frames, lost=e.lost_frames,
-                             err_2d_px=e.mean_2d_px, err_3d_mm=e.mean_3d_mm))
-        results["sequences"][gesture] = rows
+               "sequences": {g: [r["result"] for r in recs if r["name"].startswith(f"{g}/")] for g in gestures},
+               "job_seconds": float(sum(r["seconds"] for r in recs))}
     return results, grid, xs, ys, rho
 
 
@@ -150,6 +182,9 @@ def main(argv=None):
                     help="skip the sweep: refit and replot a saved grid.json, re-measuring rho_R and rho_E "
                          "(e.g. on a quiet machine; the per-iteration times are the noisy part)")
     ap.add_argument("--rho", metavar="R,E", help="with --from-grid: use these rho_R, rho_E (ms) instead of measuring")
+    from jaxmocap import studies
+
+    studies.add_arguments(ap)
     args = ap.parse_args(argv)
 
     from jaxmocap.synth import make_sequence
@@ -176,7 +211,7 @@ def main(argv=None):
         args.frames = results["frames"]
         args.frontend = results.get("frontend", "frontend")
     else:
-        results, grid, xs, ys, rho = sweep(args, model, rc)
+        results, grid, xs, ys, rho = sweep(args)
     results["rho_region_ms"], results["rho_edge_ms"] = rho
     (out / "grid.json").write_text(json.dumps(results, indent=2))
 

@@ -14,6 +14,10 @@ clothes pixels went (outside the silhouette; inside it but unlabelled).  The cli
 mean IoU per class is the table; choose settings on ``--split validation``, report them
 on ``--split test``.  The true maps call hair and neck head, the thesis's front end
 calls head only the skin inside the face's ellipse.
+
+Each (settings, clip) is a job of :mod:`jaxmocap.studies` (``--workers``, ``--ray
+ADDRESS``; stored under ``OUT/runs/SPLIT/``, a rerun skips finished ones); the table
+``OUT/SPLIT.json`` is made from the stored results.
 """
 
 from __future__ import annotations
@@ -106,32 +110,46 @@ def parse_sets(items) -> list[dict]:
     return [dict(c) for c in itertools.product(*axes)] if axes else []
 
 
+def clip_job(path: str, settings: dict, step: int) -> dict:
+    """A study job: one clip's segmentation quality under FrontendConfig fields ``settings``."""
+    import jaxmocap as jm
+
+    return clip_quality(jm.load_sequence(path), dataclasses.replace(jm.FrontendConfig(), **settings), step)
+
+
 def main(argv=None):
+    from jaxmocap import studies
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--devset", default="data/devset")
     p.add_argument("--split", default="validation", choices=("validation", "test", "all"))
     p.add_argument("--set", action="append", default=[], metavar="NAME=V1,V2")
     p.add_argument("--step", type=int, default=8, help="every N-th frame of each clip")
     p.add_argument("--out", default="results/segmentation_devset")
+    studies.add_arguments(p)
     args = p.parse_args(argv)
-
-    import jaxmocap as jm
 
     manifest = json.loads((Path(args.devset) / "manifest.json").read_text())
     clips = [e for e in manifest["clips"] if args.split in ("all", e["split"])]
     variants = [{}] + parse_sets(args.set)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    labels = [", ".join(f"{k}={val}" for k, val in v.items()) or "defaults" for v in variants]
+    here = (str(Path(__file__).resolve().parent),)
+    jobs = [studies.Job(f"{args.split}/{label.replace(', ', '+') if v else 'defaults'}/{e['name']}",
+                        "segmentation_devset:clip_job",
+                        dict(path=str(Path(args.devset) / "clips" / f"{e['name']}.npz"), settings=v, step=args.step),
+                        path=here)
+            for v, label in zip(variants, labels) for e in clips]
+    recs = {r["name"]: r["result"] for r in studies.run_from_args(jobs, out, args)}
     rows = []
-    for v in variants:
-        cfg = dataclasses.replace(jm.FrontendConfig(), **v)
-        per_clip = {}
-        for e in clips:
-            seq = jm.load_sequence(Path(args.devset) / "clips" / f"{e['name']}.npz")
-            per_clip[e["name"]] = clip_quality(seq, cfg, args.step)
+    for v, label in zip(variants, labels):
+        prefix = f"{args.split}/{label.replace(', ', '+') if v else 'defaults'}/"
+        per_clip = {e["name"]: recs[prefix + e["name"]] for e in clips if prefix + e["name"] in recs}
         started = [q for q in per_clip.values() if q["started"]]
+        if not started:
+            print(f"{label:40s} no clip started")
+            continue
         mean = {k: float(np.mean([q[k] for q in started])) for k in started[0] if k.startswith(("iou", "arms", "clothes"))}
-        label = ", ".join(f"{k}={val}" for k, val in v.items()) or "defaults"
         rows.append(dict(settings=v, label=label, started=len(started), clips=len(clips), mean=mean, per_clip=per_clip))
         print(f"{label:40s} started {len(started)}/{len(clips)}  IoU head {mean['iou_head']:.3f}  arms "
               f"{mean['iou_arms']:.3f}  clothes {mean['iou_clothes']:.3f}  silhouette {mean['iou_foreground']:.3f}  "

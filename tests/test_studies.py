@@ -3,6 +3,7 @@ command-line trackers (no tracking here: the studies themselves run from
 experiments/)."""
 
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -46,3 +47,150 @@ def test_accuracy_variants_replace_nested_fields():
         accuracy.add_variants(base, ["x=particle:particle_filter.jumps=1"])
     with pytest.raises(SystemExit, match="BASE"):
         accuracy.add_variants(base, ["x=nothing:frontend.open_px=1"])
+
+
+# --- the runner (jaxmocap.studies) ---------------------------------------------------------
+
+TOY = '''
+import os, time
+from pathlib import Path
+
+def work(x, log, fail=False, die_marker=None):
+    """Appends its x to the log (so a test sees which jobs ran) and returns x squared."""
+    if die_marker is not None and not Path(die_marker).exists():
+        Path(die_marker).write_text("died once")
+        os._exit(3)  # the process dies midway, as a killed study would
+    with open(log, "a") as f:
+        f.write(f"{x}\\n")
+    if fail:
+        raise ValueError(f"job {x} failed on purpose")
+    return {"x": x, "square": x * x, "pid": os.getpid(), "xla_flags": os.environ.get("XLA_FLAGS", "")}
+'''
+
+
+@pytest.fixture
+def toy(tmp_path):
+    (tmp_path / "toy_jobs.py").write_text(TOY)
+    log = tmp_path / "log.txt"
+    log.write_text("")
+
+    def make(n, extra=None):
+        from jaxmocap.studies import Job
+
+        return [Job(f"toy/{x:02d}", "toy_jobs:work", dict(x=x, log=str(log), **(extra or {}).get(x, {})), path=(str(tmp_path),))
+                for x in range(n)]
+
+    return make, log, tmp_path
+
+
+def _ran(log):
+    return sorted(int(v) for v in log.read_text().split())
+
+
+def test_results_are_stored_and_a_rerun_skips_finished_jobs(toy):
+    from jaxmocap.studies import load_results, pending, run_study
+
+    make, log, tmp = toy
+    out = tmp / "study"
+    jobs = make(4, {2: dict(fail=True)})
+    recs = run_study(jobs, out, workers=0)
+    assert [r["result"]["square"] for r in recs] == [0, 1, 9]  # the failed job has no result
+    assert _ran(log) == [0, 1, 2, 3]
+    err = load_results(out, status="error")
+    assert [r["name"] for r in err] == ["toy/02"] and "failed on purpose" in err[0]["error"]
+    assert "Traceback" in err[0]["traceback"]
+    rec = json.loads((out / "runs" / "toy" / "00.json").read_text())
+    assert rec["params"]["x"] == 0 and rec["status"] == "done" and rec["seconds"] >= 0
+    assert "jax" in rec["environment"]["versions"] and rec["environment"]["machine"]["cpus"] >= 1
+    assert [j.name for j in pending(jobs, out)] == ["toy/02"]
+    log.write_text("")
+    fixed = make(4)  # the error mended: a rerun runs the failed job only
+    assert len(run_study(fixed, out, workers=0)) == 4 and _ran(log) == [2]
+    log.write_text("")
+    run_study(fixed, out, workers=0)
+    assert _ran(log) == []
+    run_study(fixed[:2], out, workers=0, force=True)
+    assert _ran(log) == [0, 1]
+
+
+def test_a_study_killed_midway_loses_nothing_and_its_rerun_does_only_the_rest(toy):
+    import subprocess
+
+    make, log, tmp = toy
+    out = tmp / "study"
+    marker = tmp / "died"
+    jobs = make(5, {3: dict(die_marker=str(marker))})
+    driver = tmp / "driver.py"
+    driver.write_text("import json, sys\nfrom jaxmocap.studies import Job, run_study\n"
+                      f"jobs = [Job(**j) for j in json.loads({json.dumps(json.dumps([dict(name=j.name, fn=j.fn, params=dict(j.params), path=j.path) for j in jobs]))})]\n"
+                      f"recs = run_study(jobs, {str(out)!r}, workers=0)\nprint(len(recs))\n")
+    first = subprocess.run([sys.executable, str(driver)], capture_output=True, text=True, timeout=120)
+    assert first.returncode == 3, first.stderr  # killed while running job 3
+    assert _ran(log) == [0, 1, 2]
+    assert sorted(p.name for p in (out / "runs" / "toy").iterdir()) == ["00.json", "01.json", "02.json"]
+    log.write_text("")
+    second = subprocess.run([sys.executable, str(driver)], capture_output=True, text=True, timeout=120)
+    assert second.returncode == 0, second.stderr
+    assert second.stdout.split()[-1] == "5" and _ran(log) == [3, 4]
+
+
+def test_the_process_pool_runs_jobs_in_workers_with_one_xla_thread(toy):
+    import os
+
+    from jaxmocap.studies import run_study
+
+    make, log, tmp = toy
+    seen = []
+    recs = run_study(make(4), tmp / "study", workers=2, on_result=lambda r: seen.append(r["name"]))
+    assert sorted(seen) == [f"toy/{x:02d}" for x in range(4)]
+    pids = {r["result"]["pid"] for r in recs}
+    assert os.getpid() not in pids and 1 <= len(pids) <= 2
+    assert all("intra_op_parallelism_threads=1" in r["result"]["xla_flags"] for r in recs)
+    assert [r["result"]["square"] for r in recs] == [0, 1, 4, 9]
+
+
+def test_a_worker_that_dies_costs_only_the_jobs_it_held(toy):
+    from jaxmocap.studies import load_results, run_study
+
+    make, log, tmp = toy
+    out = tmp / "study"
+    jobs = make(3, {1: dict(die_marker=str(tmp / "died"))})
+    run_study(jobs, out, workers=1)
+    lost = load_results(out, status="error")
+    assert "toy/01" in [r["name"] for r in lost] and all("worker lost" in r["error"] for r in lost)
+    assert "toy/00" in [r["name"] for r in load_results(out)]
+    log.write_text("")
+    assert len(run_study(jobs, out, workers=1)) == 3
+    assert 0 not in _ran(log)  # finished before the worker died: not redone
+
+
+def test_job_names_and_params_are_checked():
+    from jaxmocap.studies import Job, run_study
+
+    with pytest.raises(ValueError, match="letters"):
+        Job("../escape", "m:f")
+    with pytest.raises(ValueError, match="module:function"):
+        Job("a", "nofunction")
+    with pytest.raises(ValueError, match="JSON"):
+        Job("a", "m:f", dict(x=object()))
+    with pytest.raises(ValueError, match="unique"):
+        run_study([Job("a", "m:f"), Job("a", "m:f")], "/nonexistent")
+
+
+def test_the_study_runs_on_a_local_ray_cluster(toy):
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'jaxmocap[cluster]')")
+    from jaxmocap.studies import run_study
+
+    make, log, tmp = toy
+    out = tmp / "study"
+    try:
+        recs = run_study(make(3), out, ray_address="local")
+    except Exception as e:  # a sandbox without the sockets Ray needs
+        if "ray" in type(e).__module__.lower() or "Ray" in str(e):
+            pytest.skip(f"a local Ray cluster could not start here: {type(e).__name__}: {e}")
+        raise
+    assert not ray.is_initialized()  # the cluster it started is shut down
+    assert [r["result"]["square"] for r in recs] == [0, 1, 4]
+    assert all(r["environment"]["machine"]["pid"] != __import__("os").getpid() for r in recs)
+    log.write_text("")
+    assert len(run_study(make(3), out, ray_address="local")) == 3 and _ran(log) == []  # nothing redone
