@@ -1,7 +1,14 @@
 import os
 from pathlib import Path
 
-import jax
+# The suite is mostly XLA compilation: LLVM's optimisation level 1 instead of 2 compiles
+# the tracker's step in about 30 s instead of 44 s on 2 cores with the same results
+# (bitwise, on a tracked clip) and the same run time (CONTRIBUTING.md). Read when JAX's
+# backend starts, so set before any test runs; a level the caller set is kept.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=1").strip()
+
+import jax  # noqa: E402
 import numpy as np
 import pytest
 
