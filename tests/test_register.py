@@ -74,8 +74,8 @@ def test_gradient_refinement_descends_the_soft_costs(ideal_obs):
     q0 = pack(jnp.asarray(a_p, jnp.float32), jnp.asarray(t_p, jnp.float32))
     q = jax.jit(lambda q0, o: gradient_refine(q0, o, lower, upper, model=MODEL, camera=CAM, shape=None, cfg=cfg,
                                                render_config=None))(q0, ideal_obs)
-    soft = lambda q: sum(w * v for w, v in zip((1.0, cfg.edge_weight), soft_costs(
-        *unpack(q), ideal_obs, model=MODEL, camera=CAM, config=RenderConfig(sigma=cfg.sigma_px))))
+    soft = jax.jit(lambda q: sum(w * v for w, v in zip((1.0, cfg.edge_weight), soft_costs(
+        *unpack(q), ideal_obs, model=MODEL, camera=CAM, config=RenderConfig(sigma=cfg.sigma_px)))))
     assert float(soft(q)) < 0.6 * float(soft(q0))
     assert np.all(np.asarray(q) >= np.asarray(lower) - 1e-4) and np.all(np.asarray(q) <= np.asarray(upper) + 1e-4)
     (a, t) = unpack(q)

@@ -14,6 +14,8 @@ T0 = np.array([0.0, 170.0, 1400.0])
 
 
 sample_angles = R.random_gesture_angles
+#: the pose the module's observation is rendered from
+SETUP_POSE = sample_angles(np.random.default_rng(5))
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +23,7 @@ def setup():
     model = jm.default_model()
     cam = jm.Camera.default()
     rng = np.random.default_rng(5)
-    a_obs = sample_angles(rng)
+    a_obs = SETUP_POSE
     obs = observation_from_class_map(R.render_labels_reference(a_obs, T0, model=model, camera=cam))
     prepared = costs.prepare_observation(obs)
     cfg = render.RenderConfig(sigma=0.7)
@@ -86,15 +88,16 @@ def test_gradients_match_finite_differences(setup):
 
 
 def test_soft_costs_guide_towards_the_observed_pose(setup):
-    model, cam, _, _, _, rng = setup
-    a_true = sample_angles(rng)
-    obs = costs.prepare_observation(observation_from_class_map(R.render_labels_reference(a_true, T0, model=model, camera=cam)))
-    cfg = render.RenderConfig(sigma=1.0)
-    F_of = lambda a: costs.soft_costs(a, jnp.asarray(T0, jnp.float32), obs, model=model, camera=cam, config=cfg)[0]  # noqa: E731
-    g = jax.jit(jax.value_and_grad(F_of))
-    a = jnp.asarray(a_true, jnp.float32).at[jm.ANGLE_NAMES.index("l_shoulder_abduct")].add(0.25)
-    F0, _ = g(a)
-    for _ in range(10):  # plain gradient descent on F alone
-        F, grad = g(a)
+    """Plain gradient descent on the soft F (its gradient from the module's compiled
+    Jacobian: one compiled program fewer) moves a perturbed arm towards the observed pose."""
+    model, cam, prepared, f, jac, rng = setup
+    a_obs = np.asarray(SETUP_POSE)
+    t = jnp.asarray(T0, jnp.float32)
+    a = jnp.asarray(a_obs, jnp.float32).at[jm.ANGLE_NAMES.index("l_shoulder_abduct")].add(0.25)
+    F0 = float(f(a, t)[0])
+    for _ in range(10):
+        grad = jac(a, t)[0][0]  # dF/dangles
         a = a - 0.02 * grad / (jnp.linalg.norm(grad) + 1e-9)
-    assert float(F) < float(F0)
+    assert float(f(a, t)[0]) < F0
+    i = jm.ANGLE_NAMES.index("l_shoulder_abduct")
+    assert abs(float(a[i]) - a_obs[i]) < 0.25
