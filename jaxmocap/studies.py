@@ -11,7 +11,9 @@ JSON-serialisable dict.  :func:`run_study` runs the jobs that have no stored res
   CPU threads set to one and the persistent compilation cache shared), or
 * on a Ray cluster (``ray_address="auto"``, ``"local"`` or ``"ray://host:port"``;
   ``pip install 'jaxmocap[cluster]'``): scheduling, retries of lost workers and the
-  cluster itself are Ray's; this module only submits and stores.
+  cluster itself are Ray's; this module only submits and stores.  On a cluster,
+  ``jaxmocap`` must be installed on every node and the files the jobs read must be
+  readable there; the jobs' own module folder is shipped (:func:`_runtime_env`).
 
 Each result is written to ``OUT/runs/NAME.json`` (written to a temporary file, then
 renamed: a killed run leaves no half-written result) with the job, its status, the
@@ -220,6 +222,17 @@ def _run_pool(todo, out, workers, threads, done):
             raise
 
 
+def _runtime_env(todo, address) -> dict | None:
+    """On a cluster, the folder the jobs' module lives in (``Job.path``, e.g.
+    ``experiments/``) is shipped to the workers as Ray's ``working_dir`` (put on their
+    ``sys.path``); ``jaxmocap`` itself must be installed on every node, and the files a
+    job reads (clips) must be readable there (a shared file system)."""
+    paths = {p for job in todo for p in job.path}
+    if address == "local" or len(paths) != 1:
+        return None
+    return {"working_dir": next(iter(paths))}
+
+
 def _ray_call(job: Job, threads: int | None) -> dict:
     _worker_init(None, threads)
     return _call(job)
@@ -239,7 +252,7 @@ def _run_ray(todo, out, address, threads, done):
             # child execs at once, so JAX's "os.fork() ... deadlock" warning does not apply
             warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
             ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
-                     log_to_driver=False, include_dashboard=False)
+                     log_to_driver=False, include_dashboard=False, runtime_env=_runtime_env(todo, address))
         started = True
     try:
         remote = ray.remote(num_cpus=1)(_ray_call)

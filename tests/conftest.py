@@ -31,3 +31,15 @@ def random_valid_angles(rng, n, margin_frac=0.0):
     lo, hi = jm.ANGLE_MIN_RAD, jm.ANGLE_MAX_RAD
     span = hi - lo
     return rng.uniform(lo + margin_frac * span, hi - margin_frac * span, size=(n, len(lo)))
+
+
+#: the test files that compile the most (measured: each over a minute of one core on a
+#: cold cache), run first: pytest-xdist's loadfile hands files to the two workers in
+#: collection order, so long files last leave one worker idle at the end
+_LONGEST_FIRST = ("test_track.py", "test_cli_track.py", "test_calibrate.py", "test_register.py", "test_devset.py",
+                  "test_render_soft.py", "test_costs.py", "test_notebooks.py", "test_sharding.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's tests keep their order

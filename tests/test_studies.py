@@ -64,7 +64,8 @@ def work(x, log, fail=False, die_marker=None):
         f.write(f"{x}\\n")
     if fail:
         raise ValueError(f"job {x} failed on purpose")
-    return {"x": x, "square": x * x, "pid": os.getpid(), "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    return {"x": x, "square": x * x, "pid": os.getpid(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "cwd": os.getcwd()}
 '''
 
 
@@ -194,3 +195,29 @@ def test_the_study_runs_on_a_local_ray_cluster(toy):
     assert all(r["environment"]["machine"]["pid"] != __import__("os").getpid() for r in recs)
     log.write_text("")
     assert len(run_study(make(3), out, ray_address="local")) == 3 and _ran(log) == []  # nothing redone
+
+
+def test_the_study_joins_a_running_ray_cluster_and_ships_the_jobs_module(toy):
+    """`ray start --head` (a cluster of its own processes), then ``ray_address="auto"``:
+    the jobs' module folder reaches the workers as Ray's working_dir."""
+    import os
+    import subprocess
+
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'jaxmocap[cluster]')")
+    from jaxmocap.studies import run_study
+
+    make, log, tmp = toy
+    ray_cli = Path(sys.executable).with_name("ray")
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    start = subprocess.run([str(ray_cli), "start", "--head", "--num-cpus=2", "--include-dashboard=false"],
+                           capture_output=True, text=True, timeout=120, env=env)
+    if start.returncode != 0:
+        pytest.skip(f"`ray start --head` failed here: {start.stderr.strip()[-300:]}")
+    try:
+        recs = run_study(make(3), tmp / "study", ray_address="auto")
+    finally:
+        subprocess.run([str(ray_cli), "stop", "--force"], capture_output=True, timeout=120, env=env)
+    assert [r["result"]["square"] for r in recs] == [0, 1, 4]
+    assert _ran(log) == [0, 1, 2]
+    cwd = Path(recs[0]["result"]["cwd"])  # the workers run in Ray's copy of the module folder
+    assert cwd != tmp and (cwd / "toy_jobs.py").read_text() == TOY
