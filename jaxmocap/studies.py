@@ -334,7 +334,11 @@ def print_result(rec: dict) -> None:
 
 def run_from_args(jobs: Sequence[Job], out, args) -> list[dict]:
     """:func:`run_study` with a study's command-line arguments (:func:`add_arguments`);
-    prints each job as it ends and how many failed."""
+    prints each job as it ends and how many failed.  Turns on the persistent compile
+    cache (:func:`jaxmocap.cli.enable_compile_cache`) in this process too."""
+    from .cli import enable_compile_cache
+
+    enable_compile_cache()  # as the workers do: this process's jobs (--workers 0) and rho share it
     jobs = list(jobs)
     todo = jobs if args.force else pending(jobs, out)
     print(f"{len(jobs)} jobs, {len(jobs) - len(todo)} already done, {len(todo)} to run"
@@ -343,6 +347,6 @@ def run_from_args(jobs: Sequence[Job], out, args) -> list[dict]:
                      on_result=print_result)
     failed = len(jobs) - len(recs)
     if failed:
-        print(f"{failed} jobs have no result (their errors are stored under {Path(out) / 'runs'}); "
+        print(f"{failed} of {len(jobs)} jobs have no result (their errors are stored under {Path(out) / 'runs'}); "
               "a rerun tries them again", flush=True)
     return recs

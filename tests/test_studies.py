@@ -221,3 +221,21 @@ def test_the_study_joins_a_running_ray_cluster_and_ships_the_jobs_module(toy):
     assert _ran(log) == [0, 1, 2]
     cwd = Path(recs[0]["result"]["cwd"])  # the workers run in Ray's copy of the module folder
     assert cwd != tmp and (cwd / "toy_jobs.py").read_text() == TOY
+
+
+def test_a_study_command_line_reports_what_it_runs(toy, capsys):
+    import argparse
+
+    from jaxmocap import studies
+
+    make, log, tmp = toy
+    ap = argparse.ArgumentParser()
+    studies.add_arguments(ap)
+    args = ap.parse_args(["--workers", "0"])
+    jobs = make(3, {1: dict(fail=True)})
+    recs = studies.run_from_args(jobs, tmp / "study", args)
+    out = capsys.readouterr().out
+    assert len(recs) == 2 and "3 jobs, 0 already done, 3 to run" in out
+    assert "ERROR toy/01: ValueError: job 1 failed on purpose" in out and "1 of 3 jobs have no result" in out
+    studies.run_from_args(make(3), tmp / "study", args)
+    assert "3 jobs, 2 already done, 1 to run" in capsys.readouterr().out
