@@ -33,11 +33,13 @@ def random_valid_angles(rng, n, margin_frac=0.0):
     return rng.uniform(lo + margin_frac * span, hi - margin_frac * span, size=(n, len(lo)))
 
 
-#: the test files that compile the most (measured: each over a minute of one core on a
-#: cold cache), run first: pytest-xdist's loadfile hands files to the two workers in
-#: collection order, so long files last leave one worker idle at the end
-_LONGEST_FIRST = ("test_track.py", "test_cli_track.py", "test_calibrate.py", "test_register.py", "test_devset.py",
-                  "test_render_soft.py", "test_costs.py", "test_notebooks.py", "test_sharding.py")
+#: the test files that take longest (each about half a minute or more of one core on a
+#: cold cache, longest first), run first: pytest-xdist's loadfile hands files to the two
+#: workers in collection order (pyproject: --no-loadscope-reorder), so long files last
+#: leave one worker idle at the end
+_LONGEST_FIRST = ("test_cli_track.py", "test_track.py", "test_calibrate.py", "test_costs.py", "test_devset.py",
+                  "test_render_soft.py", "test_register.py", "test_notebooks.py", "test_sharding.py",
+                  "test_studies.py", "test_filter.py", "test_render.py", "test_jumps.py")
 
 
 def pytest_collection_modifyitems(config, items):
