@@ -93,6 +93,8 @@ def measure_rho(model, camera, obs, q0, rc, lo=30, hi=150, repeats=7):
 
 
 _STEPS = {}
+#: the joints (T, 9, 3) mm of packed poses (T, 23): compiled once per process, not per job
+_joints_of = jax.jit(jax.vmap(lambda q: jm.joints_cam_mm(q[:20], q[20:])))
 
 
 def _step_for(camera, cfg):
@@ -119,7 +121,7 @@ def grid_point_job(gesture: str, region_iters: int, edge_iters: int, max_region:
         q, f, d = step(q, obs[i], xb, yb)
         Q.append(np.asarray(q[0])); F.append(float(f[0])); D.append(float(d[0]))
     Q, F, D = np.stack(Q), np.array(F), np.array(D)
-    joints = np.asarray(jax.jit(jax.vmap(lambda qq: jm.joints_cam_mm(qq[:20], qq[20:])))(jnp.asarray(Q)))
+    joints = np.asarray(_joints_of(jnp.asarray(Q)))
     e = joint_errors(joints, seq.joints, seq.camera, true_names=seq.joint_names, region_residual=F, edge_residual=D)
     return dict(region_iters=region_iters, edge_iters=edge_iters, mean_F=float(F.mean()), mean_D=float(D.mean()),
                 mistracked=e.mistracked_frames, lost=e.lost_frames, err_2d_px=e.mean_2d_px, err_3d_mm=e.mean_3d_mm)
@@ -187,12 +189,8 @@ def main(argv=None):
     studies.add_arguments(ap)
     args = ap.parse_args(argv)
 
-    from jaxmocap.synth import make_sequence
-
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    model = jm.default_model()
-    rc = RenderConfig()
     if args.from_grid:
         results = json.loads(Path(args.from_grid).read_text())
         grid = [tuple(g) for g in results["grid"]]
@@ -201,10 +199,8 @@ def main(argv=None):
         if args.rho:
             rho = tuple(float(v) for v in args.rho.split(","))
         else:  # one frame of the first sequence to time the step on
-            seq = make_sequence(next(iter(results["sequences"])), seed=0, n_frames=1)
-            obs = observations_for(seq, results.get("frontend", "frontend"))
-            q0 = pack(jnp.asarray(seq.angles[0], jnp.float32), jnp.asarray(seq.translation[0], jnp.float32))
-            rho = measure_rho(model, seq.camera, obs[0], q0, rc)
+            r = rho_job(next(iter(results["sequences"])), results.get("frontend", "frontend"))
+            rho = (r["rho_region_ms"], r["rho_edge_ms"])
         print(f"rho_R = {rho[0]:.3f} ms per region iteration, rho_E = {rho[1]:.3f} ms per edge iteration "
               f"({'given' if args.rho else 're-measured'}; the sweep had {results.get('rho_region_ms', float('nan')):.3f} and "
               f"{results.get('rho_edge_ms', float('nan')):.3f})")

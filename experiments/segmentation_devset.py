@@ -134,16 +134,16 @@ def main(argv=None):
     variants = [{}] + parse_sets(args.set)
     out = Path(args.out)
     labels = [", ".join(f"{k}={val}" for k, val in v.items()) or "defaults" for v in variants]
+    prefixes = [f"{args.split}/{label.replace(', ', '+')}/" for label in labels]  # each variant's job names
     here = (str(Path(__file__).resolve().parent),)
-    jobs = [studies.Job(f"{args.split}/{label.replace(', ', '+') if v else 'defaults'}/{e['name']}",
+    jobs = [studies.Job(prefix + e["name"],
                         "segmentation_devset:clip_job",
                         dict(path=str(Path(args.devset) / "clips" / f"{e['name']}.npz"), settings=v, step=args.step),
                         path=here)
-            for v, label in zip(variants, labels) for e in clips]
+            for v, prefix in zip(variants, prefixes) for e in clips]
     recs = {r["name"]: r["result"] for r in studies.run_from_args(jobs, out, args)}
     rows = []
-    for v, label in zip(variants, labels):
-        prefix = f"{args.split}/{label.replace(', ', '+') if v else 'defaults'}/"
+    for v, label, prefix in zip(variants, labels, prefixes):
         per_clip = {e["name"]: recs[prefix + e["name"]] for e in clips if prefix + e["name"] in recs}
         started = [q for q in per_clip.values() if q["started"]]
         if not started:

@@ -160,6 +160,11 @@ def _call(job: Job) -> dict:
     return rec
 
 
+def _lost(job: Job, why: str) -> dict:
+    """The record of a job whose process was lost before it could return one."""
+    return dict(job.describe(), status="error", error=why, seconds=None, finished=None, environment=None)
+
+
 def _store(out: Path, rec: dict) -> Path:
     path = result_path(out, rec["name"])
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -200,8 +205,7 @@ def _run_pool(todo, out, workers, threads, done):
         try:
             return fut.result()
         except Exception as e:  # the worker died (killed, out of memory): the job is not done
-            return dict(job.describe(), status="error", error=f"worker lost: {type(e).__name__}: {e}",
-                        seconds=None, finished=None, environment=None)
+            return _lost(job, f"worker lost: {type(e).__name__}: {e}")
 
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                                 initargs=(_default_cache_dir(), threads)) as pool:
@@ -264,9 +268,7 @@ def _run_ray(todo, out, address, threads, done):
                 try:
                     rec = ray.get(ref)
                 except Exception as e:  # the task's worker or node was lost
-                    job = refs[ref]
-                    rec = dict(job.describe(), status="error", error=f"ray: {type(e).__name__}: {e}",
-                               seconds=None, finished=None, environment=None)
+                    rec = _lost(refs[ref], f"ray: {type(e).__name__}: {e}")
                 done(rec)
     finally:
         if started:
