@@ -7,8 +7,9 @@ A study is a list of :class:`Job`.  A job names a function by import path
 JSON-serialisable dict.  :func:`run_study` runs the jobs that have no stored result
 
 * in this process (``workers=0``),
-* on a local process pool (the default: one JAX process per core, each with XLA's
-  CPU threads set to one and the persistent compilation cache shared), or
+* on a local process pool (the default: one JAX process per core, each pinned to a
+  core of its own, so that XLA runs it on one thread, and the persistent compilation
+  cache shared), or
 * on a Ray cluster (``ray_address="auto"``, ``"local"`` or ``"ray://host:port"``;
   ``pip install 'jaxmocap[cluster]'``): scheduling, retries of lost workers and the
   cluster itself are Ray's; this module only submits and stores.  On a cluster,
@@ -174,14 +175,34 @@ def _store(out: Path, rec: dict) -> Path:
     return path
 
 
-def _worker_init(cache_dir: str | None, threads: int | None) -> None:
-    """A pool worker: XLA's CPU threads (read when JAX's backend starts, after this) and
-    the compilation cache shared with the other workers."""
+def _pin(index: int, threads: int) -> None:
+    """Pin this process to ``threads`` of the cores it may run on, the ``index``-th such
+    set (round robin).  XLA's CPU client sizes its thread pool by the cores the process
+    may use, read when JAX's backend starts, so this is what gives a worker ``threads``
+    threads (XLA_FLAGS has no flag for it; ``--xla_cpu_multi_thread_eigen=false`` only
+    keeps Eigen's own pool out).  Where the platform cannot pin, nothing changes."""
+    if not hasattr(os, "sched_setaffinity"):
+        return
+    cores = sorted(os.sched_getaffinity(0))
+    if threads >= len(cores):
+        return
+    start = (index * threads) % len(cores)
+    os.sched_setaffinity(0, {cores[(start + k) % len(cores)] for k in range(threads)})
+
+
+def _worker_init(cache_dir: str | None, threads: int | None, counter=None) -> None:
+    """A worker: XLA's CPU threads (read when JAX's backend starts, after this) and the
+    compilation cache shared with the other workers.  ``counter`` (a shared integer,
+    the local pool's): this worker's index, so that each worker gets cores of its own."""
     if threads:
         flags = os.environ.get("XLA_FLAGS", "")
-        if "intra_op_parallelism_threads" not in flags:
-            os.environ["XLA_FLAGS"] = (f"{flags} --xla_cpu_multi_thread_eigen=false "
-                                       f"intra_op_parallelism_threads={threads}").strip()
+        if "xla_cpu_multi_thread_eigen" not in flags:
+            os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_multi_thread_eigen=false".strip()
+        if counter is not None:
+            with counter.get_lock():
+                index = counter.value
+                counter.value += 1
+            _pin(index, threads)
     if cache_dir:
         os.environ["JAXMOCAP_COMPILE_CACHE_DIR"] = cache_dir
     from .cli import enable_compile_cache
@@ -208,7 +229,9 @@ def _run_pool(todo, out, workers, threads, done):
             return _lost(job, f"worker lost: {type(e).__name__}: {e}")
 
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                initargs=(_default_cache_dir(), threads)) as pool:
+                                # a lone worker keeps every core; several get cores of their own
+                                initargs=(_default_cache_dir(), threads,
+                                          ctx.Value("i", 0) if workers > 1 else None)) as pool:
         futures = {pool.submit(_call, job): job for job in todo}
         stored = set()
         try:
@@ -284,8 +307,10 @@ def run_study(jobs: Sequence[Job], out, *, workers: int | None = None, ray_addre
     ``workers``: processes of the local pool (default: one per core, at most one per job);
     0 runs the jobs in this process, one after the other.  ``ray_address``: run on Ray
     instead (``"local"`` starts a cluster on this machine, ``"auto"`` joins a running
-    one, or its address).  ``threads``: XLA's CPU threads per pool worker (None: XLA's
-    own choice).  ``on_result(record)`` is called in this process as each job ends,
+    one, or its address).  ``threads``: the cores, and so XLA's CPU threads, of each
+    pool worker (each worker pinned to cores of its own; None: every core, XLA's own
+    choice); on Ray the cores are Ray's to place, and only Eigen's thread pool is
+    turned off.  ``on_result(record)`` is called in this process as each job ends,
     after its record is stored.
     """
     jobs = list(jobs)

@@ -65,7 +65,7 @@ def work(x, log, fail=False, die_marker=None):
     if fail:
         raise ValueError(f"job {x} failed on purpose")
     return {"x": x, "square": x * x, "pid": os.getpid(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "cwd": os.getcwd()}
+            "cwd": os.getcwd(), "cores": sorted(os.sched_getaffinity(0))}
 '''
 
 
@@ -146,7 +146,11 @@ def test_the_process_pool_runs_jobs_in_workers_with_one_xla_thread(toy):
     assert sorted(seen) == [f"toy/{x:02d}" for x in range(4)]
     pids = {r["result"]["pid"] for r in recs}
     assert os.getpid() not in pids and 1 <= len(pids) <= 2
-    assert all("intra_op_parallelism_threads=1" in r["result"]["xla_flags"] for r in recs)
+    assert all("--xla_cpu_multi_thread_eigen=false" in r["result"]["xla_flags"] for r in recs)
+    if len(os.sched_getaffinity(0)) >= 2:  # each worker pinned to one core of its own
+        assert all(len(r["result"]["cores"]) == 1 for r in recs)
+        by_pid = {r["result"]["pid"]: r["result"]["cores"][0] for r in recs}
+        assert len(set(by_pid.values())) == len(by_pid)
     assert [r["result"]["square"] for r in recs] == [0, 1, 4, 9]
 
 
