@@ -162,15 +162,21 @@ def _evaluate(angles, translation, prepared, *, model, camera, shape, config, me
         translation = jnp.concatenate([translation, jnp.broadcast_to(translation[-1:], (pad, 3))])
         if per_pose:
             shape = jnp.concatenate([shape, jnp.broadcast_to(shape[-1:], (pad, 8, 3))])
-    one = functools.partial(_one, model=model, camera=camera, config=config)
     xs = (angles.reshape(n_chunks, c, N_ANGLES), translation.reshape(n_chunks, c, 3))
     if per_pose:
         xs += (shape.reshape(n_chunks, c, 8, 3),)
-        f = jax.vmap(lambda a, t, s: one(a, t, s, prepared))
-    else:
-        f = jax.vmap(lambda a, t: one(a, t, shape, prepared))
+    f = _chunk_fn(prepared, shape, per_pose, model=model, camera=camera, config=config)
     F, D = jax.lax.map(lambda x: f(*x), xs)
     return F.reshape(-1)[:N], D.reshape(-1)[:N]
+
+
+def _chunk_fn(prepared, shape, per_pose, *, model, camera, config):
+    """The costs of one chunk of poses under ``vmap``: f(angles (c, 20), translation (c, 3)
+    [, shape (c, 8, 3) when ``per_pose``]) -> (F (c,), D_C (c,))."""
+    one = functools.partial(_one, model=model, camera=camera, config=config)
+    if per_pose:
+        return jax.vmap(lambda a, t, s: one(a, t, s, prepared))
+    return jax.vmap(lambda a, t: one(a, t, shape, prepared))
 
 
 def _evaluate_sharded(angles, translation, prepared, shape, per_pose, *, mesh, model, camera, config):
@@ -208,12 +214,8 @@ def _evaluate_sharded(angles, translation, prepared, shape, per_pose, *, mesh, m
         y = sharding.constrain_batch(y.reshape(d, n_chunks * c)[:, :m], mesh)
         return sharding.constrain_batch(y.reshape(n_pad), mesh)
 
-    one = functools.partial(_one, model=model, camera=camera, config=config)
     xs = (lay_out(angles), lay_out(translation)) + ((lay_out(shape),) if per_pose else ())
-    if per_pose:
-        f = jax.vmap(lambda a, t, s: one(a, t, s, prepared))
-    else:
-        f = jax.vmap(lambda a, t: one(a, t, shape, prepared))
+    f = _chunk_fn(prepared, shape, per_pose, model=model, camera=camera, config=config)
 
     def trip(x):
         return f(*(sharding.constrain_batch(v, mesh) for v in x))
