@@ -4,7 +4,9 @@ OpenCV loop written as an OpenCV user would write it, measured side by side in o
     python experiments/bench_render.py                   # the full run (about 10 minutes on 2 cores)
     python experiments/bench_render.py --quick           # 160x120, 1,000 poses only
 
-What it measures (medians of ``--repeats`` timed runs after a warm-up call that compiles):
+What it measures (medians of ``--repeats`` timed runs after a warm-up call that compiles;
+the JAX path and the hull loop are timed in alternation and their ratio is the median of
+the paired ratios, its range printed beside it):
 
 1. 160x120, the default mesh: evaluations per second of the JAX path
    (:func:`jaxmocap.costs.evaluate_poses`, F and D_C together) and of the baseline, the
@@ -67,18 +69,42 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def time_jax(model, camera, obs, a, t, repeats, config):
+def jax_runner(model, camera, obs, a, t, config):
+    """A timed call of the JAX path on (a, t) after a compiling first call: (run, compile
+    seconds, F, D)."""
     prepared = costs.prepare_observation(obs)
     run = lambda: jax.block_until_ready(costs.evaluate_poses(a, t, prepared, model=model, camera=camera, config=config))  # noqa: E731
     t0 = time.perf_counter()
     F, D = run()  # compiles
     compile_s = time.perf_counter() - t0
-    ts = []
+    return run, compile_s, np.asarray(F), np.asarray(D)
+
+
+def seconds_of(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def time_side_by_side(model, camera, obs, a, t, m, repeats, config):
+    """The JAX path on all of (a, t) and the hull loop on the first ``m`` poses, timed in
+    alternation ``repeats`` times, so that a drift of the machine's speed (10-40% between
+    minutes on the 2-core development machine) reaches both sides of each ratio alike.
+    Returns (JAX eval/s, hull eval/s, median ratio, (min, max) ratio, compile s, F, D,
+    hull F, hull D); the rates are the medians of the repeats, the ratio the median of the
+    paired ratios."""
+    run, compile_s, F, D = jax_runner(model, camera, obs, a, t, config)
+    obs_np = R.observation_np(obs)
+    hull_out = []
+    hull = lambda: hull_out.append(R.costs_hull_batch(a[:m], t[:m], obs_np, model=model, camera=camera))  # noqa: E731
+    jax_rates, hull_rates = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        run()
-        ts.append(time.perf_counter() - t0)
-    return len(a) / statistics.median(ts), compile_s, np.asarray(F), np.asarray(D)
+        jax_rates.append(len(a) / seconds_of(run))
+        hull_rates.append(m / seconds_of(hull))
+    ratios = [j / h for j, h in zip(jax_rates, hull_rates)]
+    Fh, Dh = (np.asarray(x) for x in hull_out[-1])
+    return (statistics.median(jax_rates), statistics.median(hull_rates), statistics.median(ratios),
+            (min(ratios), max(ratios)), compile_s, F, D, Fh, Dh)
 
 
 def time_loop(batch_fn, model, camera, obs, a, t, repeats):
@@ -105,13 +131,16 @@ def agreement(F, D, Fr, Dr, tol=0.01):
                 D_median_rel_err=float(np.median(np.abs(D - Dr) / np.maximum(Dr, 1e-9))))
 
 
-def loops_beside(model, camera, obs, a, t, F, D, jax_rate, m, repeats):
-    """The hull loop's and the exact reference's rates on the first ``m`` poses, the ratios
-    and the agreements (JAX within 1% of the exact reference, the hull loop within 2%)."""
-    hull_rate, Fh, Dh = time_loop(R.costs_hull_batch, model, camera, obs, a[:m], t[:m], repeats)
+def loops_beside(model, camera, obs, a, t, m, repeats, config):
+    """JAX and the hull loop timed side by side (:func:`time_side_by_side`), the exact
+    reference's rate on the first ``m`` poses, the ratios and the agreements (JAX within
+    1% of the exact reference, the hull loop within 2%)."""
+    jax_rate, hull_rate, ratio, ratio_range, compile_s, F, D, Fh, Dh = time_side_by_side(
+        model, camera, obs, a, t, m, repeats, config)
     ref_rate, Fr, Dr = time_loop(R.costs_reference_batch, model, camera, obs, a[:m], t[:m], 1)
     return dict(jax_eval_per_s=jax_rate, hull_eval_per_s=hull_rate, reference_eval_per_s=ref_rate,
-                ratio_to_hull=jax_rate / hull_rate, ratio_to_reference=jax_rate / ref_rate, timed_on=m,
+                ratio_to_hull=ratio, ratio_to_hull_range=list(ratio_range), ratio_to_reference=jax_rate / ref_rate,
+                timed_on=m, repeats=repeats, compile_s=compile_s,
                 jax=agreement(F[:m], D[:m], Fr, Dr, 0.01), hull=agreement(Fh, Dh, Fr, Dr, 0.02))
 
 
@@ -138,17 +167,17 @@ def side_by_side(model, camera, rng, args, config, n=1000):
     """JAX and loop rates and agreement for ``n`` poses of ``model`` seen by ``camera``."""
     o = observation_for(model, camera, rng)
     a, t = sample_poses(rng, n)
-    jax_rate, compile_s, F, D = time_jax(model, camera, o, a, t, args.repeats, config)
-    row = loops_beside(model, camera, o, a, t, F, D, jax_rate, min(n, args.ref_poses), 1)
-    return dict(compile_s=compile_s, **row)
+    return loops_beside(model, camera, o, a, t, min(n, args.ref_poses), args.repeats, config)
 
 
-HEADER = (f"{'JAX eval/s':>11} {'hull eval/s':>12} {'ratio':>6} {'per-tri eval/s':>15} "
+HEADER = (f"{'JAX eval/s':>11} {'hull eval/s':>12} {'ratio':>6} {'(range)':>11} {'per-tri eval/s':>15} "
           f"{'JAX F/D in 1%':>14} {'hull F/D in 2%':>15}")
 
 
 def row_text(r) -> str:
+    lo, hi = r["ratio_to_hull_range"]
     return (f"{r['jax_eval_per_s']:>11.0f} {r['hull_eval_per_s']:>12.0f} {r['ratio_to_hull']:>6.1f} "
+            f"{f'{lo:.1f}-{hi:.1f}':>11} "
             f"{r['reference_eval_per_s']:>15.0f} {r['jax']['F_within']:>7.3f}/{r['jax']['D_within']:.3f} "
             f"{r['hull']['F_within']:>8.3f}/{r['hull']['D_within']:.3f}")
 
@@ -183,12 +212,9 @@ def main(argv=None):
     print(f"{'poses':>7} {HEADER} {'compile s':>10}")
     for n in [int(x) for x in args.batches.split(",") if x]:
         a, t = sample_poses(rng, n)
-        jax_rate, compile_s, F, D = time_jax(model, cam, obs, a, t, args.repeats, config)
-        row = dict(poses=n, compile_s=compile_s,
-                   **loops_beside(model, cam, obs, a, t, F, D, jax_rate, min(n, args.ref_poses),
-                                  max(1, min(args.repeats, 3))))
+        row = dict(poses=n, **loops_beside(model, cam, obs, a, t, min(n, args.ref_poses), args.repeats, config))
         result["batches"].append(row)
-        print(f"{n:>7} {row_text(row)} {compile_s:>10.1f}", flush=True)
+        print(f"{n:>7} {row_text(row)} {row['compile_s']:>10.1f}", flush=True)
     print("(JAX F/D in 1%: share of poses within 1% of the exact per-triangle reference; hull F/D in 2%: the "
           "hull loop's share within 2% of it)")
     a, t = sample_poses(rng, 20)

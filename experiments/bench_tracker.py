@@ -10,11 +10,14 @@ Each tracker runs as a live user's would: a :class:`jaxmocap.Session` fed one fr
 a time (``push``: the front end's segmentation, edges and distance map, then the
 tracker's step), started from the sequence's true first pose when it has one (so the
 calibration, a one-off, is not timed; without a true pose the first frame is calibrated
-and left out of the rates).  The rate is the median over the frames after the first two
-(the first compiles) of the wall time of ``push``; p90 beside it.  The simplex's latency
-is the slope of the registration's frame time between 30 and 150 region (and edge)
-iterations without early stop (``iteration_allocation.measure_rho``), so the per-frame
-constants cancel.  Writes ``results/bench_tracker.json``.
+and left out of the rates).  The trackers take turns frame by frame and the hull loop
+(40 poses) is timed after every round, so the rates and their yardstick come from the
+same minutes: this machine's speed drifts by up to 2x over tens of minutes.  A
+tracker's rate is the median over the frames after the first two (the first compiles)
+of the wall time of ``push``; p90 beside it.  The simplex's latency is the slope of the
+registration's frame time between 30 and 150 region (and edge) iterations without early
+stop (``iteration_allocation.measure_rho``), so the per-frame constants cancel, with the
+hull loop timed just before and after it.  Writes ``results/bench_tracker.json``.
 """
 
 from __future__ import annotations
@@ -52,45 +55,59 @@ def load(args):
     return seq, name, n
 
 
-def hull_rate(n_poses: int = 300) -> float:
-    """The hull loop's evaluations per second at 160x120 (the machine's yardstick)."""
-    rng = np.random.default_rng(0)
-    model, cam = jm.default_model(), jm.Camera.default()
-    a, t = R.random_gesture_poses(rng, 1)
-    obs = R.observation_np(jm.observation_from_class_map(R.render_labels_reference(a[0], t[0], model=model, camera=cam)))
-    a, t = R.random_gesture_poses(rng, n_poses)
-    ts = []
-    for _ in range(3):
+class HullYardstick:
+    """The hull loop at 160x120 on a fixed set of poses (the machine's yardstick): each
+    call times one pass and returns its evaluations per second."""
+
+    def __init__(self, n_poses: int = 40):
+        rng = np.random.default_rng(0)
+        self.model, self.camera = jm.default_model(), jm.Camera.default()
+        a, t = R.random_gesture_poses(rng, 1)
+        self.obs = R.observation_np(jm.observation_from_class_map(
+            R.render_labels_reference(a[0], t[0], model=self.model, camera=self.camera)))
+        self.a, self.t = R.random_gesture_poses(rng, n_poses)
+
+    def __call__(self) -> float:
         t0 = time.perf_counter()
-        R.costs_hull_batch(a, t, obs, model=model, camera=cam)
-        ts.append(time.perf_counter() - t0)
-    return n_poses / statistics.median(ts)
+        R.costs_hull_batch(self.a, self.t, self.obs, model=self.model, camera=self.camera)
+        return len(self.a) / (time.perf_counter() - t0)
 
 
-def time_tracker(seq, n: int, config) -> dict:
-    """Wall seconds of each ``Session.push`` over the first ``n`` frames."""
+def time_trackers(seq, n: int, configs: dict, yardstick: HullYardstick) -> tuple[dict, list]:
+    """Wall seconds of each tracker's ``Session.push`` over the first ``n`` frames, the
+    trackers taking turns frame by frame and the hull yardstick timed after every round,
+    so that every figure comes from the same minutes of a machine whose speed drifts
+    (by up to 2x over tens of minutes on the 2-core development machine).  Returns
+    ({tracker: rates and errors}, yardstick rates, one per round)."""
     initial = None if seq.angles is None else (seq.angles[0], seq.translation[0])
-    session = jm.Session(camera=seq.camera, background=seq.background, config=config, initial_pose=initial)
-    seconds = []
+    sessions = {k: jm.Session(camera=seq.camera, background=seq.background, config=c, initial_pose=initial)
+                for k, c in configs.items()}
+    seconds = {k: [] for k in sessions}
+    hull = []
     for frame in seq.frames[:n]:
-        t0 = time.perf_counter()
-        session.push(frame)
-        seconds.append(time.perf_counter() - t0)
-    steady = seconds[2:] if initial is not None else seconds[3:]
-    if not steady:
-        raise SystemExit(f"--frames {n}: too few frames to time (at least 4 are needed)")
-    ms = 1e3 * np.asarray(steady)
-    tr = session.track()
-    out = dict(frames_timed=len(steady), median_ms=float(np.median(ms)), p90_ms=float(np.percentile(ms, 90)),
-               fps=1e3 / float(np.median(ms)), first_frame_s=seconds[0])
-    if seq.joints is not None:  # how well it tracked while timed (root-relative elbows and wrists)
-        from jaxmocap.evaluate import motion_errors
+        for k, session in sessions.items():
+            t0 = time.perf_counter()
+            session.push(frame)
+            seconds[k].append(time.perf_counter() - t0)
+        hull.append(yardstick())
+    skip = 2 if initial is not None else 3  # the first frames compile (and calibrate)
+    if n <= skip:
+        raise SystemExit(f"--frames {n}: too few frames to time (at least {skip + 1} are needed)")
+    out = {}
+    for k, session in sessions.items():
+        ms = 1e3 * np.asarray(seconds[k][skip:])
+        tr = session.track()
+        r = dict(frames_timed=len(ms), median_ms=float(np.median(ms)), p90_ms=float(np.percentile(ms, 90)),
+                 fps=1e3 / float(np.median(ms)), first_frame_s=seconds[k][0])
+        if seq.joints is not None:  # how well it tracked while timed (root-relative elbows and wrists)
+            from jaxmocap.evaluate import motion_errors
 
-        truth = np.asarray(seq.joints)[np.asarray(tr.frame_index)]
-        names = tuple(seq.joint_names) if seq.joint_names is not None else jm.JOINT_NAMES
-        out["root_relative_mm"] = motion_errors(tr.joints, truth, true_names=names,
-                                                camera=seq.camera).summary_dict()["root_relative_mm"]
-    return out
+            truth = np.asarray(seq.joints)[np.asarray(tr.frame_index)]
+            names = tuple(seq.joint_names) if seq.joint_names is not None else jm.JOINT_NAMES
+            r["root_relative_mm"] = motion_errors(tr.joints, truth, true_names=names,
+                                                  camera=seq.camera).summary_dict()["root_relative_mm"]
+        out[k] = r
+    return out, hull[skip:]
 
 
 def simplex_latency(seq) -> dict:
@@ -136,17 +153,24 @@ def main(argv=None) -> dict:
           f"{platform.processor() or platform.machine()}); {name}: {n} frames at {w}x{h}, working size 160x120")
     result = dict(machine=dict(cpus=os.cpu_count(), platform=jax.devices()[0].platform, jax=jax.__version__),
                   sequence=name, frame_size=[int(w), int(h)], frames=n, trackers={})
-    result["hull_loop_eval_per_s"] = hull_rate()
-    print(f"yardstick: the hull loop at 160x120, {result['hull_loop_eval_per_s']:.0f} evaluations/s (median of 3)")
+    yardstick = HullYardstick()
     if args.latency:
+        before = statistics.median(yardstick() for _ in range(3))
         lat = simplex_latency(seq)
-        result["simplex_latency_ms"] = lat
+        after = statistics.median(yardstick() for _ in range(3))
+        result["simplex_latency_ms"] = dict(lat, hull_eval_per_s_before=before, hull_eval_per_s_after=after)
         print(f"simplex: {lat['region_ms']:.3f} ms per region iteration, {lat['edge_ms']:.3f} ms per edge "
-              f"iteration (slope 30 -> 150 iterations, median of 7)")
-    print(f"\n{'tracker':>14} {'fps':>6} {'ms/frame':>9} {'p90 ms':>7} {'first frame s':>14} {'root-rel. mm':>12}")
+              f"iteration (slope 30 -> 150 iterations, median of 7); the hull loop "
+              f"{before:.0f} eval/s before, {after:.0f} after")
+    rates, hull = time_trackers(seq, n, {t: configs[t] for t in wanted}, yardstick)
+    result["trackers"] = rates
+    result["hull_loop_eval_per_s"] = statistics.median(hull)
+    result["hull_loop_eval_per_s_range"] = [min(hull), max(hull)]
+    print(f"\nthe trackers taking turns frame by frame, the hull loop timed after every round: "
+          f"{result['hull_loop_eval_per_s']:.0f} eval/s median ({min(hull):.0f}-{max(hull):.0f})")
+    print(f"{'tracker':>14} {'fps':>6} {'ms/frame':>9} {'p90 ms':>7} {'first frame s':>14} {'root-rel. mm':>12}")
     for t in wanted:
-        r = time_tracker(seq, n, configs[t])
-        result["trackers"][t] = r
+        r = rates[t]
         err = r.get("root_relative_mm")
         print(f"{t:>14} {r['fps']:>6.2f} {r['median_ms']:>9.1f} {r['p90_ms']:>7.1f} {r['first_frame_s']:>14.1f} "
               f"{'-' if err is None else f'{err:.1f}':>12}", flush=True)

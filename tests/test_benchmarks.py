@@ -24,7 +24,8 @@ def test_bench_render_reports_the_hull_loop_ratio(tmp_path):
     row = r["batches"][0]
     assert row["poses"] == 64 and row["timed_on"] == 64
     assert row["hull_eval_per_s"] > 0 and row["reference_eval_per_s"] > 0
-    assert row["ratio_to_hull"] == pytest.approx(row["jax_eval_per_s"] / row["hull_eval_per_s"])
+    assert row["ratio_to_hull"] == pytest.approx(row["jax_eval_per_s"] / row["hull_eval_per_s"])  # one pair
+    assert row["ratio_to_hull_range"] == pytest.approx([row["ratio_to_hull"]] * 2)
     assert row["jax"]["F_within"] >= 0.9 and row["hull"]["F_within"] >= 0.9
     assert json.loads(out.read_text())["batches"][0]["poses"] == 64
 
