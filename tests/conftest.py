@@ -8,28 +8,6 @@ from pathlib import Path
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=1").strip()
 
-
-
-def _pin_xdist_worker() -> None:
-    """Each pytest-xdist worker pinned to cores of its own (``JAXMOCAP_TEST_PIN=0``: not).
-    XLA's CPU client sizes its thread pool by the cores the process may use when JAX's
-    backend starts, so two unpinned workers would each run XLA's threads on both cores
-    (experiments/pool_pinning.py: two pinned evaluators 20% faster together)."""
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
-    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-    if (not worker.startswith("gw") or count < 2 or not hasattr(os, "sched_setaffinity")
-            or os.environ.get("JAXMOCAP_TEST_PIN", "1") == "0"):
-        return
-    cores = sorted(os.sched_getaffinity(0))
-    per = len(cores) // count
-    if per < 1:
-        return
-    index = int(worker[2:]) % count
-    os.sched_setaffinity(0, set(cores[index * per:(index + 1) * per]))
-
-
-_pin_xdist_worker()
-
 import jax  # noqa: E402
 import numpy as np
 import pytest

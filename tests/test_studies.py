@@ -142,21 +142,12 @@ def test_the_process_pool_runs_jobs_in_workers_with_one_xla_thread(toy):
 
     make, log, tmp = toy
     seen = []
-    mine = os.sched_getaffinity(0)
-    try:  # every core for the pool to share out (this xdist worker is pinned to one, tests/conftest.py)
-        os.sched_setaffinity(0, range(os.cpu_count()))
-    except OSError:
-        pass
-    try:
-        every = os.sched_getaffinity(0)
-        recs = run_study(make(4), tmp / "study", workers=2, on_result=lambda r: seen.append(r["name"]))
-    finally:
-        os.sched_setaffinity(0, mine)
+    recs = run_study(make(4), tmp / "study", workers=2, on_result=lambda r: seen.append(r["name"]))
     assert sorted(seen) == [f"toy/{x:02d}" for x in range(4)]
     pids = {r["result"]["pid"] for r in recs}
     assert os.getpid() not in pids and 1 <= len(pids) <= 2
     assert all("--xla_cpu_multi_thread_eigen=false" in r["result"]["xla_flags"] for r in recs)
-    if len(every) >= 2:  # each worker pinned to one core of its own
+    if len(os.sched_getaffinity(0)) >= 2:  # each worker pinned to one core of its own
         assert all(len(r["result"]["cores"]) == 1 for r in recs)
         by_pid = {r["result"]["pid"]: r["result"]["cores"][0] for r in recs}
         assert len(set(by_pid.values())) == len(by_pid)
