@@ -119,8 +119,8 @@ def evaluate_prepared(angles, translation, prepared: PreparedObservation, *, mod
     ``angles`` (N, 20) rad, ``translation`` (N, 3) or (3,) mm (HumanoidRoot, camera frame),
     ``shape`` None or (8, 3) shared by the batch, or (N, 8, 3) one per pose (a
     population of shapes, as the calibration's population search draws).  Poses are
-    rendered ``config.chunk_size`` at a time under ``vmap`` inside a ``lax.map``; N need
-    not be a multiple of it.
+    rendered at most ``config.chunk_size`` at a time (chunks of equal width) under
+    ``vmap`` inside a ``lax.map``; N need not be a multiple of it.
 
     ``mesh``: None, or a :func:`jaxmocap.sharding.batch_mesh` (a ``jax.sharding.Mesh``,
     not a body mesh) to split the batch over its d devices: each device renders its own
@@ -154,8 +154,13 @@ def _evaluate(angles, translation, prepared, *, model, camera, shape, config, me
         F, D = _evaluate_sharded(angles, translation, prepared, shape, per_pose, mesh=mesh, model=model,
                                  camera=camera, config=config)
         return (F, D) if padded else (F[:N], D[:N])
-    c = int(min(config.chunk_size, max(N, 1)))
-    n_chunks = -(-N // c)
+    # as many chunks as chunk_size needs, of equal width: 129 poses in chunks of at most
+    # 32 are 5 of 26 (130 rendered), not 5 of 32 (160): the registration's frame 2.5% and
+    # the 200-particle filter's 2.8% faster (interleaved sessions on the joy sequence,
+    # 138.0 -> 134.6 and 109.8 -> 106.7 ms), the same tracks
+    n_chunks = -(-max(N, 1) // int(config.chunk_size))
+    c = -(-max(N, 1) // n_chunks)
+    n_chunks = -(-N // c)  # 0 for an empty batch
     pad = n_chunks * c - N
     if pad:
         angles = jnp.concatenate([angles, jnp.broadcast_to(angles[-1:], (pad, N_ANGLES))])
