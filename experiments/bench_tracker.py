@@ -5,6 +5,9 @@ latency, measured in one run.
 
     python experiments/bench_tracker.py                      # GRETA-style joy, 60 frames, both trackers
     python experiments/bench_tracker.py --sequence clip.npz  # any sequence file (a development-set clip)
+    python experiments/bench_tracker.py --no-latency --trackers registration,reg1,noprop \
+        --variant reg1=registration:registration.region_iters=1,registration.edge_iters=1 \
+        --variant noprop=registration:registration.arm_proposals=0   # where a frame goes
 
 Each tracker runs as a live user's would: a :class:`jaxmocap.Session` fed one frame at
 a time (``push``: the front end's segmentation, edges and distance map, then the
@@ -38,7 +41,7 @@ import jaxmocap as jm
 from jaxmocap.render import reference as R
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accuracy import tracker_configs  # noqa: E402  (the trackers as the accuracy benchmark runs them)
+from accuracy import add_variants, tracker_configs  # noqa: E402  (the trackers as the accuracy benchmark runs them)
 from iteration_allocation import measure_rho  # noqa: E402
 
 
@@ -139,10 +142,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--frames", type=int, default=60, help="frames tracked per tracker (default 60)")
     ap.add_argument("--trackers", default="registration,particle")
     ap.add_argument("--particles", type=int, default=200)
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME=BASE:path=value,...",
+                    help="a tracker made from another by config fields (as accuracy.py's), e.g. "
+                         "reg1=registration:registration.region_iters=1,registration.edge_iters=1; "
+                         "add NAME to --trackers")
     ap.add_argument("--no-latency", dest="latency", action="store_false", help="skip the simplex latency")
     ap.add_argument("--out", default="results/bench_tracker.json")
     args = ap.parse_args(argv)
-    configs = tracker_configs(args.particles)
+    configs = add_variants(tracker_configs(args.particles), args.variant)
     wanted = [t for t in args.trackers.split(",") if t]
     for t in wanted:
         if t not in configs:
