@@ -154,13 +154,7 @@ def _evaluate(angles, translation, prepared, *, model, camera, shape, config, me
         F, D = _evaluate_sharded(angles, translation, prepared, shape, per_pose, mesh=mesh, model=model,
                                  camera=camera, config=config)
         return (F, D) if padded else (F[:N], D[:N])
-    # as many chunks as chunk_size needs, of equal width: 129 poses in chunks of at most
-    # 32 are 5 of 26 (130 rendered), not 5 of 32 (160): the registration's frame 2.5% and
-    # the 200-particle filter's 2.8% faster (interleaved sessions on the joy sequence,
-    # 138.0 -> 134.6 and 109.8 -> 106.7 ms), the same tracks
-    n_chunks = -(-max(N, 1) // int(config.chunk_size))
-    c = -(-max(N, 1) // n_chunks)
-    n_chunks = -(-N // c)  # 0 for an empty batch
+    n_chunks, c = _chunks(N, config.chunk_size)
     pad = n_chunks * c - N
     if pad:
         angles = jnp.concatenate([angles, jnp.broadcast_to(angles[-1:], (pad, N_ANGLES))])
@@ -173,6 +167,16 @@ def _evaluate(angles, translation, prepared, *, model, camera, shape, config, me
     f = _chunk_fn(prepared, shape, per_pose, model=model, camera=camera, config=config)
     F, D = jax.lax.map(lambda x: f(*x), xs)
     return F.reshape(-1)[:N], D.reshape(-1)[:N]
+
+
+def _chunks(n: int, chunk_size: int) -> tuple[int, int]:
+    """(number, width) of the chunks ``n`` poses are rendered in: as many as chunks of at
+    most ``chunk_size`` need, of equal width.  129 poses in chunks of at most 32 are 5 of
+    26 (130 rendered), not 5 of 32 (160): the registration's frame 2.5% and the
+    200-particle filter's 2.8% faster (interleaved sessions on the joy sequence, 138.0 ->
+    134.6 and 109.8 -> 106.7 ms), the same tracks.  No chunk for no pose."""
+    n_chunks = -(-n // int(chunk_size))
+    return n_chunks, (-(-n // n_chunks) if n_chunks else 1)
 
 
 def _chunk_fn(prepared, shape, per_pose, *, model, camera, config):
@@ -199,8 +203,7 @@ def _evaluate_sharded(angles, translation, prepared, shape, per_pose, *, mesh, m
     n_pad = sharding.padded_length(N, mesh)
     d = mesh.size
     m = n_pad // d  # rows per device
-    c = int(min(config.chunk_size, m))  # poses per device per trip
-    n_chunks = -(-m // c)
+    n_chunks, c = _chunks(m, config.chunk_size)  # c: poses per device per trip
     prepared = sharding.constrain_replicated(prepared, mesh)
     if shape is not None and not per_pose:
         shape = sharding.constrain_replicated(shape, mesh)
