@@ -22,6 +22,11 @@ alone.
 own (``--peer-venv``, default ``~/.cache/jaxmocap/mediapipe-0.10.21``; never a
 dependency of the package) and scores its 3-D world landmarks the same way (shoulder
 midpoints aligned; MediaPipe gives no camera-frame position, so no absolute error).
+
+``--keypoints mediapipe`` runs the trackers with MediaPipe's 2-D landmarks of each clip
+as keypoints (:mod:`jaxmocap.keypoints`, the term measured with and without): each
+tracker ``NAME`` runs as ``NAME+mp``; the landmarks are computed once per clip and kept
+under ``OUT/mediapipe/CLIP.npz`` (the peer's scores read the same files).
 """
 
 from __future__ import annotations
@@ -135,16 +140,25 @@ def run_start(config, clip: dict) -> dict:
     return row
 
 
-def run_tracker(name: str, config, clip: dict, frames: int | None) -> dict:
+def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: str | None = None) -> dict:
+    """One tracker on one clip, scored; ``landmarks``: a MediaPipe landmark file of the
+    clip (:func:`mediapipe_landmarks`) whose 2-D landmarks go in as keypoints."""
     import jaxmocap as jm
     from jaxmocap.evaluate import motion_errors
 
     seq = jm.load_sequence(clip["path"])
     T = seq.n_frames if frames is None else min(frames, seq.n_frames)
     row = dict(tracker=name, clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
+    keypoints = None
+    if landmarks is not None:
+        from jaxmocap.keypoints import from_mediapipe
+
+        lm = np.load(landmarks)
+        keypoints = from_mediapipe(lm["image"][:T], lm["visibility"][:T], lm["detected"][:T])
     t0 = time.perf_counter()
     try:
-        tr = jm.track(seq.frames[:T], camera=seq.camera, background=seq.background, config=config)
+        tr = jm.track(seq.frames[:T], camera=seq.camera, background=seq.background, config=config,
+                      keypoints=keypoints)
         row["status"] = "complete"
     except jm.TrackingError as e:
         tr = e.partial
@@ -166,12 +180,12 @@ def run_tracker(name: str, config, clip: dict, frames: int | None) -> dict:
     return row
 
 
-def tracker_job(tracker: str, config: dict, clip: dict, frames: int | None = None) -> dict:
+def tracker_job(tracker: str, config: dict, clip: dict, frames: int | None = None, landmarks: str | None = None) -> dict:
     """A study job: :func:`run_tracker` with the config as JSON (``serialize.to_json``)."""
     import jaxmocap as jm
     from jaxmocap.serialize import from_json
 
-    return run_tracker(tracker, from_json(jm.TrackerConfig, config), clip, frames)
+    return run_tracker(tracker, from_json(jm.TrackerConfig, config), clip, frames, landmarks)
 
 
 def start_job(config: dict, clip: dict) -> dict:
@@ -186,13 +200,18 @@ def start_job(config: dict, clip: dict) -> dict:
         return run_start(from_json(jm.TrackerConfig, config), clip)
 
 
-def tracker_jobs(configs: dict, todo: list[dict], frames: int | None, prefix: str = "") -> list:
-    """One job per (tracker, clip): its result under ``runs/PREFIX/TRACKER/CLIP.json``."""
+def tracker_jobs(configs: dict, todo: list[dict], frames: int | None, prefix: str = "",
+                 landmarks: dict | None = None) -> list:
+    """One job per (tracker, clip): its result under ``runs/PREFIX/TRACKER/CLIP.json``;
+    with ``landmarks`` (clip name -> MediaPipe landmark file) the trackers run as
+    ``TRACKER+mp`` with them as keypoints."""
     from jaxmocap.serialize import to_json
     from jaxmocap.studies import Job
 
-    return [Job(f"{prefix}{t}/{clip['name']}", "accuracy:tracker_job",
-                dict(tracker=t, config=to_json(cfg), clip=clip, frames=frames), path=(str(HERE),))
+    suffix = "" if landmarks is None else "+mp"
+    return [Job(f"{prefix}{t}{suffix}/{clip['name']}", "accuracy:tracker_job",
+                dict(tracker=t + suffix, config=to_json(cfg), clip=clip, frames=frames,
+                     landmarks=None if landmarks is None else landmarks[clip["name"]]), path=(str(HERE),))
             for t, cfg in configs.items() for clip in todo]
 
 
@@ -208,30 +227,45 @@ def mediapipe_python(venv: Path) -> Path:
     return py
 
 
-def mediapipe_job(venv: str, clip: dict, frames: int | None = None) -> dict:
+def mediapipe_landmarks(venv: str, clip: dict, out: str) -> str:
+    """MediaPipe Pose's landmarks of a clip (``world``, ``image``, ``visibility``,
+    ``detected``, ``seconds``, as ``peers/mediapipe_pose.py`` writes them), computed once
+    and kept as ``OUT/mediapipe/CLIP.npz``; returns that path."""
+    path = Path(out) / "mediapipe" / f"{clip['name']}.npz"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".part.npz")
+        py = mediapipe_python(Path(venv))
+        subprocess.run([str(py), str(HERE / "peers" / "mediapipe_pose.py"), str(tmp), clip["path"]], check=True)
+        with np.load(tmp) as lm:
+            np.savez_compressed(path, **{k.partition("_")[2]: lm[k] for k in lm.files})
+        tmp.unlink()
+    return str(path)
+
+
+def landmarks_job(venv: str, clip: dict, out: str) -> dict:
+    """A study job: :func:`mediapipe_landmarks` of one clip."""
+    return dict(clip=clip["name"], path=mediapipe_landmarks(venv, clip, out))
+
+
+def mediapipe_job(venv: str, clip: dict, frames: int | None = None, out: str = "results/accuracy") -> dict:
     """A study job: MediaPipe Pose (its own venv, a subprocess) on one clip, scored as the
     trackers are (shoulder midpoints aligned; no absolute error)."""
-    import tempfile
-
     import jaxmocap as jm
     from jaxmocap.body import EVAL_JOINTS
     from jaxmocap.evaluate import motion_errors
 
-    py = mediapipe_python(Path(venv))
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "landmarks.npz"
-        subprocess.run([str(py), str(HERE / "peers" / "mediapipe_pose.py"), str(path), clip["path"]], check=True)
-        lm = dict(np.load(path))
+    lm = dict(np.load(mediapipe_landmarks(venv, clip, out)))
     names = tuple(MP_JOINTS)
     seq = jm.load_sequence(clip["path"])
     T = seq.n_frames if frames is None else min(frames, seq.n_frames)
-    det = lm["0_detected"][:T]
+    det = lm["detected"][:T]
     row = dict(tracker="mediapipe", clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
     if not det.any():
         row.update(status="start_failed", error="MediaPipe found no pose in any frame")
         return row
-    world = lm["0_world"][:T, list(MP_JOINTS.values())] * 1000.0
-    uv = lm["0_image"][:T][:, [{"l_elbow": 13, "l_wrist": 15, "r_elbow": 14, "r_wrist": 16}[j] for j in EVAL_JOINTS]]
+    world = lm["world"][:T, list(MP_JOINTS.values())] * 1000.0
+    uv = lm["image"][:T][:, [{"l_elbow": 13, "l_wrist": 15, "r_elbow": 14, "r_wrist": 16}[j] for j in EVAL_JOINTS]]
     first = int(np.argmax(det))
     for t in range(T):  # frames without a detection hold the last one (the first before it)
         if not det[t]:
@@ -240,7 +274,7 @@ def mediapipe_job(venv: str, clip: dict, frames: int | None = None) -> dict:
     err = motion_errors(world, seq.joints[:T], est_names=names, true_names=seq.joint_names, camera=seq.camera,
                         est_uv_px=uv, absolute=False)
     err.mistracked |= ~det
-    secs = lm["0_seconds"][:T]
+    secs = lm["seconds"][:T]
     row.update(status="complete", **err.summary_dict(), start_frame=first, tracked_frames=int(det.sum()),
                undetected_frames=int((~det).sum()), seconds_per_frame=float(np.median(secs[1:])),
                fps=float(1.0 / np.median(secs[1:])), frame_index=list(range(T)),
@@ -338,6 +372,8 @@ def main(argv=None) -> int:
                     "pf_jumps=particle:particle_filter.jump_fraction=0.2 (repeatable)")
     ap.add_argument("--peer", default=None, choices=(None, "mediapipe"))
     ap.add_argument("--peer-venv", default=os.path.expanduser("~/.cache/jaxmocap/mediapipe-0.10.21"))
+    ap.add_argument("--keypoints", default=None, choices=(None, "mediapipe"),
+                    help="run the trackers with MediaPipe's 2-D landmarks as keypoints (as TRACKER+mp)")
     ap.add_argument("--frames", type=int, default=None, help="at most N frames per clip")
     ap.add_argument("--out", default="results/accuracy")
     ap.add_argument("--start-only", action="store_true",
@@ -364,12 +400,23 @@ def main(argv=None) -> int:
     for t in wanted:
         if t not in configs:
             raise SystemExit(f"--trackers: unknown tracker {t!r}; choose from {', '.join(configs)}")
-    jobs = tracker_jobs({t: configs[t] for t in wanted}, todo, args.frames)
-    if args.peer == "mediapipe":
+    landmarks = None
+    if args.peer == "mediapipe" or args.keypoints == "mediapipe":
         venv = Path(args.peer_venv)
         mediapipe_python(venv)  # made here, once, before the jobs use it
+        if args.keypoints == "mediapipe":  # the landmarks first: the trackers' jobs read them
+            lm_jobs = [studies.Job(f"landmarks/{clip['name']}", "accuracy:landmarks_job",
+                                   dict(venv=str(venv), clip=clip, out=str(out)), path=(str(HERE),)) for clip in todo]
+            landmarks = {r["result"]["clip"]: r["result"]["path"] for r in studies.run_from_args(lm_jobs, out, args)}
+            missing = [c["name"] for c in todo if c["name"] not in landmarks]
+            if missing:
+                raise SystemExit(f"MediaPipe failed on {', '.join(missing)} (see {out / 'runs' / 'landmarks'}); "
+                                 "rerun to try again")
+    jobs = tracker_jobs({t: configs[t] for t in wanted}, todo, args.frames, landmarks=landmarks)
+    if args.peer == "mediapipe":
         jobs += [studies.Job(f"mediapipe/{clip['name']}", "accuracy:mediapipe_job",
-                             dict(venv=str(venv), clip=clip, frames=args.frames), path=(str(HERE),)) for clip in todo]
+                             dict(venv=str(venv), clip=clip, frames=args.frames, out=str(out)), path=(str(HERE),))
+                 for clip in todo]
     results = [r["result"] for r in studies.run_from_args(jobs, out, args)]
     md, overall = table(results)
     (out / "accuracy.md").write_text(md)

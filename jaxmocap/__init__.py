@@ -37,6 +37,9 @@ from .observation import Observation, observation_from_class_map
 from .register import GradientConfig, RegistrationConfig
 from .track import Session, Track, TrackerConfig, TrackingError, track
 from .costs import evaluate_poses
-from .calibrate import calibrate
+from .calibrate import CalibrationConfig, calibrate
+from .filter import ParticleFilterConfig
+from .render import RenderConfig
+from . import keypoints
 from . import render
 from . import sharding

@@ -55,12 +55,14 @@ __all__ = [
 class PreparedObservation(eqx.Module):
     """An :class:`~jaxmocap.observation.Observation` in the form the costs read:
     ``class_bits`` (3, nw, H) uint32 rows of bits of the three classes, ``class_count``
-    (3,) their pixel counts, ``labels`` (H, W) and ``edge_distance_px`` (H, W)."""
+    (3,) their pixel counts, ``labels`` (H, W) and ``edge_distance_px`` (H, W); the
+    observation's ``keypoints`` (K, 3) or None."""
 
     class_bits: jnp.ndarray
     class_count: jnp.ndarray
     labels: jnp.ndarray
     edge_distance_px: jnp.ndarray
+    keypoints: jnp.ndarray | None = None
 
 
 def prepare_observation(observation: Observation) -> PreparedObservation:
@@ -74,6 +76,7 @@ def prepare_observation(observation: Observation) -> PreparedObservation:
         class_count=jnp.sum(masks, axis=(1, 2)).astype(jnp.int32),
         labels=labels,
         edge_distance_px=jnp.asarray(observation.edge_distance_px, jnp.float32),
+        keypoints=getattr(observation, "keypoints", None),
     )
 
 

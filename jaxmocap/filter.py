@@ -144,6 +144,11 @@ class ParticleFilterConfig:
     #: the uniform density over Table 2-1 at ``prior_mix``
     prior_weight: float = 0.0
     prior_mix: float = 0.1
+    #: a detector's 2-D keypoints (:mod:`jaxmocap.keypoints`; only where the observation
+    #: carries them): ``keypoint_weight x`` their robust reprojection cost (scale
+    #: ``keypoint_scale_px``) is added to F in the local optimisation and the weights
+    keypoint_weight: float = 3.0
+    keypoint_scale_px: float = 8.0
     #: the frame's estimate: "best" (the heaviest particle) or "mean" (weighted mean)
     estimate: str = "best"
     #: split every cost evaluation's particles over all of ``jax.devices()``
@@ -171,6 +176,9 @@ class ParticleFilterConfig:
             raise ValueError("jump_fraction, redetect_fraction and effector_fraction must be >= 0 and sum to at most 1")
         if self.estimate not in ("best", "mean"):
             raise ValueError(f"estimate must be 'best' or 'mean', got {self.estimate!r}")
+        from .keypoints import validate_keypoint_settings
+
+        validate_keypoint_settings("ParticleFilterConfig", self.keypoint_weight, self.keypoint_scale_px)
 
     def move_counts(self) -> tuple[int, int, int]:
         """(particles jumped, re-detected, diffused in end-effector space) each frame;
@@ -294,11 +302,14 @@ def _joint_moments(x, w, body):
     return mean, jnp.einsum("n,nja,njb->jab", w, d, d)
 
 
-def filter_step(state: FilterState, obs, moved, lower, upper, *, cost_fn, cfg: ParticleFilterConfig, body=None):
+def filter_step(state: FilterState, obs, moved, lower, upper, *, cost_fn, cfg: ParticleFilterConfig, body=None,
+                extra_cost=None):
     """One frame: resample, predict (diffusion / HPM / proposal moves / local
     optimisation), weigh.
 
-    ``cost_fn(points (S, 23), obs) -> (F (S,), D (S,))``; ``moved`` (4,) bool from
+    ``cost_fn(points (S, 23), obs) -> (F (S,), D (S,))``; ``extra_cost(points, obs) ->
+    (S,)``, None or a cost in F's units added to F in the local optimisation and the
+    weights (the keypoint term; ``FilterInfo.F`` stays F); ``moved`` (4,) bool from
     :func:`moved_parts` (all True disables partitioned sampling); ``lower``/``upper``
     (23,) the box; ``body``: (shape (8, 3), :class:`~jaxmocap.body.Proportions`) of the
     model, needed by the jumps and for the joints' moments.  Jittable (N and the family
@@ -361,7 +372,8 @@ def filter_step(state: FilterState, obs, moved, lower, upper, *, cost_fn, cfg: P
             iters = jnp.where(active, (fam_n - nd1) // 2, 0)
             edge_it = jnp.round(iters * cfg.edge_fraction).astype(jnp.int32)
             reg_it = iters - edge_it
-            region = lambda p, o: cost_fn(p, o)[0]
+            region = (lambda p, o: cost_fn(p, o)[0]) if extra_cost is None else \
+                (lambda p, o: cost_fn(p, o)[0] + extra_cost(p, o))
             edge = lambda p, o: cost_fn(p, o)[1]
             max_it = max(N // 2, 1)
             sol = minimise(region, verts, lower, upper, obs, max_iters=jnp.minimum(reg_it, max_it))
@@ -377,7 +389,8 @@ def filter_step(state: FilterState, obs, moved, lower, upper, *, cost_fn, cfg: P
             n_simplices = active.sum()
 
     F, D = cost_fn(x, obs)
-    logw = -(F ** 2) / (2 * cfg.sigma_F ** 2) - (D ** 2) / (2 * cfg.sigma_D_px ** 2)
+    F_w = F if extra_cost is None else F + extra_cost(x, obs)
+    logw = -(F_w ** 2) / (2 * cfg.sigma_F ** 2) - (D ** 2) / (2 * cfg.sigma_D_px ** 2)
     if cfg.prior_weight:
         from .prior import PosePrior, log_ratio_to_box
 

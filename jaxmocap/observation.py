@@ -14,11 +14,22 @@ from .body import BACKGROUND
 class Observation(eqx.Module):
     """``labels`` (H, W) int32 in {0 background, 1 head, 2 arms, 3 clothes};
     ``edge_distance_px`` (H, W) float32, each pixel's distance to the nearest image
-    edge (pixels); ``foreground`` (H, W) bool, the silhouette."""
+    edge (pixels); ``foreground`` (H, W) bool, the silhouette; ``keypoints`` None, or
+    (K, 3) float32 (x px, y px, confidence) of a 2-D detector's
+    :data:`jaxmocap.keypoints.KEYPOINT_JOINTS` at this resolution (:meth:`with_keypoints`;
+    the trackers then add :mod:`jaxmocap.keypoints`' term to their costs)."""
 
     labels: jnp.ndarray
     edge_distance_px: jnp.ndarray
     foreground: jnp.ndarray
+    keypoints: jnp.ndarray | None = None
+
+    def with_keypoints(self, keypoints) -> "Observation":
+        """This observation with a detector's keypoints (K, 3) at its resolution."""
+        from .keypoints import check_keypoints
+
+        return Observation(self.labels, self.edge_distance_px, self.foreground,
+                           jnp.asarray(check_keypoints(keypoints)[0]))
 
     @property
     def shape(self) -> tuple[int, int]:

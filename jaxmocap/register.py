@@ -106,12 +106,25 @@ class RegistrationConfig:
     #: ``jump_margin``; it re-finds an arm the simplex lost (fast motion, folding in
     #: front of the chest); 0 = off
     arm_proposals: int = 64
+    #: 2-D keypoints of a learned detector (an extension, :mod:`jaxmocap.keypoints`;
+    #: only where the observation carries them): each step's objective and the
+    #: proposals' scores get ``keypoint_weight x`` the robust reprojection cost (in [0,
+    #: 1], F units; x ``edge_prior_scale`` for D_C) added, its scale
+    #: ``keypoint_scale_px`` at the working resolution.  Chosen on the development set's
+    #: validation split with MediaPipe's landmarks (experiments/README.md, "Keypoints"):
+    #: weights 0.3 / 1 / 3 / 10 at 8 px gave 185 / 168 / 168 / 189 mm root-relative
+    #: (196 without), 3 at 4 / 16 px 179 / 177 mm
+    keypoint_weight: float = 3.0
+    keypoint_scale_px: float = 8.0
 
     def __post_init__(self):
         if len(self.base_step) != N_PARAMS:
             raise ValueError(f"base_step needs {N_PARAMS} entries (20 angles, 3 translations)")
         if self.region_iters < 0 or self.edge_iters < 0:
             raise ValueError("iteration counts must be >= 0")
+        from .keypoints import validate_keypoint_settings
+
+        validate_keypoint_settings("RegistrationConfig", self.keypoint_weight, self.keypoint_scale_px)
 
     def compiled(self) -> "RegistrationConfig":
         """The part of this config a compiled registration program is keyed by: the
@@ -192,6 +205,18 @@ def prior_terms(points, q_ref, cfg: RegistrationConfig):
     return out
 
 
+def keypoint_term(points, obs, *, model, camera, shape, cfg: RegistrationConfig):
+    """``keypoint_weight x`` the keypoint cost (...,) of poses ``points`` (..., 23), or 0
+    where the observation has no keypoints (a static choice: the program without them is
+    the one without this term)."""
+    if getattr(obs, "keypoints", None) is None or not cfg.keypoint_weight:
+        return jnp.zeros(points.shape[:-1], jnp.float32)
+    from .keypoints import keypoint_cost, model_keypoints_px
+
+    uv = model_keypoints_px(points, camera, shape, model.proportions)
+    return cfg.keypoint_weight * keypoint_cost(uv, obs.keypoints, cfg.keypoint_scale_px)
+
+
 def register_simplices(
     vertices0, obs: Observation, lower, upper, *, model, camera, shape, cfg: RegistrationConfig, render_config,
     region_budget=None, edge_budget=None,
@@ -206,14 +231,15 @@ def register_simplices(
     base = jnp.asarray(cfg.base_step, jnp.float32)
     q_ref = vertices0[:, 0]  # the start pose of each simplex (the previous frame's)
 
-    def prior(points):
-        return prior_terms(points, q_ref, cfg)
+    def prior(points, o):
+        return prior_terms(points, q_ref, cfg) + keypoint_term(points, o, model=model, camera=camera, shape=shape,
+                                                               cfg=cfg)
 
     def region_fn(points, o):
-        return both_fn(points, o)[0] + prior(points)
+        return both_fn(points, o)[0] + prior(points, o)
 
     def edge_fn(points, o):
-        return both_fn(points, o)[1] + cfg.edge_prior_scale * prior(points)
+        return both_fn(points, o)[1] + cfg.edge_prior_scale * prior(points, o)
 
     if cfg.region_iters > 0:
         budget = cfg.region_iters if region_budget is None else jnp.minimum(region_budget, cfg.region_iters)
@@ -311,7 +337,7 @@ def _best_jump(q, obs, lower, upper, model, camera, shape, cfg, render_config):
     cand = jnp.concatenate(cand)
     cand = jnp.clip(pack(cand, jnp.broadcast_to(t, (cand.shape[0], 3))), lower, upper)
     region, _, _ = make_cost_fns(model, camera, shape, render_config)
-    F = region(cand, obs)
+    F = region(cand, obs) + keypoint_term(cand, obs, model=model, camera=camera, shape=shape, cfg=cfg)
     F = F.at[1:].add(cfg.jump_margin)
     return cand[jnp.argmin(F)]
 

@@ -236,18 +236,40 @@ class Session:
         self.frame_index: list[int] = []
         self.pushed = 0  # frames pushed so far
         self._start_problem: str | None = None  # why the last frame tried could not start
+        self._keypointed = False  # keypoints were given with a frame
 
-    def push(self, image) -> FrameEstimate | None:
+    def push(self, image, keypoints=None) -> FrameEstimate | None:
         """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size (None: still
-        waiting for a frame with the subject's face, or one the calibration can start on)."""
+        waiting for a frame with the subject's face, or one the calibration can start on).
+
+        ``keypoints``: a 2-D detector's (K, 3) (x px, y px, confidence) of
+        :data:`jaxmocap.keypoints.KEYPOINT_JOINTS` in this frame, at ``camera``'s size
+        (the trackers add their term, ``RegistrationConfig.keypoint_weight``).  Once a
+        session has had keypoints, a frame without them counts as one where the
+        detector found nothing (confidence 0), so that the compiled step stays the same."""
         t0 = time.perf_counter()
         full = check_frames(image, self.camera)[0]
+        if keypoints is not None:
+            from .keypoints import check_keypoints
+
+            keypoints = check_keypoints(keypoints, what=f"keypoints of frame {self.pushed}")[0]
         work = resize_to(full, self.working_camera)
         self.pushed += 1
         if self.frontend is None or not self.frontend.ready:
             if not self._start_frontend(full, work):
                 return None
-        return self._step(self.frontend.observe(work), t0)
+        return self._step(self._with_keypoints(self.frontend.observe(work), keypoints), t0)
+
+    def _with_keypoints(self, observation: Observation, keypoints) -> Observation:
+        """The observation with the frame's keypoints moved to the working resolution."""
+        from .keypoints import KEYPOINT_JOINTS, scale_keypoints
+
+        if keypoints is None and not self._keypointed:
+            return observation
+        if keypoints is None:
+            keypoints = np.zeros((len(KEYPOINT_JOINTS), 3), np.float32)
+        self._keypointed = True
+        return observation.with_keypoints(scale_keypoints(keypoints, self.camera.size, self.working_camera.size))
 
     def _start_frontend(self, full: np.ndarray, work: np.ndarray) -> bool:
         """Search this frame for the face (learning the background first); learn the
@@ -357,6 +379,7 @@ def track(
     model: BodyModel | None = None,
     observations: Seq[Observation] | None = None,
     frontend=None,
+    keypoints=None,
 ) -> Track:
     """Track an upper body through ``frames`` (BGR uint8, as OpenCV reads them).
 
@@ -366,7 +389,11 @@ def track(
     occluded).  ``shape``: known (8, 3) shape scales (skips shape calibration).
     ``observations``: precomputed per-frame observations at the working resolution
     (bypasses the front end, e.g. ideal ones from true class maps); ``frontend``: a
-    learned :class:`jaxmocap.Frontend` to use instead of learning one.
+    learned :class:`jaxmocap.Frontend` to use instead of learning one.  ``keypoints``:
+    a 2-D detector's (T, K, 3) (x px, y px, confidence) of
+    :data:`jaxmocap.keypoints.KEYPOINT_JOINTS` at the frames' size, for example
+    :func:`jaxmocap.keypoints.from_mediapipe` of MediaPipe Pose's landmarks; the
+    trackers add their reprojection term to the costs (:mod:`jaxmocap.keypoints`).
     Raises :class:`TrackingError` (``partial``: the frames tracked before) when a later
     frame fails or on Ctrl-C; what fails at the first frame (no face, the calibration,
     bad settings) is raised as it is.
@@ -376,6 +403,13 @@ def track(
     T = len(frames)
     if observations is not None and len(observations) < T:
         raise ValueError(f"{len(observations)} observations for {T} frames")
+    if keypoints is not None:
+        if observations is not None:
+            raise ValueError("keypoints= goes with frames through the front end; with observations= give each "
+                             "Observation its keypoints (Observation.with_keypoints) at the working resolution")
+        from .keypoints import check_keypoints
+
+        keypoints = check_keypoints(keypoints, T)
     session = Session(camera=camera, background=background, config=config, initial_pose=initial_pose, shape=shape,
                       model=model, frontend=frontend)
     it = range(T)
@@ -386,7 +420,7 @@ def track(
     for i in it:
         try:
             if observations is None:
-                session.push(frames[i])
+                session.push(frames[i], None if keypoints is None else keypoints[i])
             else:
                 session.push_observation(observations[i])
         except KeyboardInterrupt:

@@ -204,3 +204,25 @@ def test_effector_diffusion_spreads_the_wrists_along_the_camera_ray():
     across = d - along[:, None] * ray
     ratio = along.std() / np.sqrt((across ** 2).sum(1).mean() / 2)  # along the ray / per direction across it
     assert 1.8 < ratio < 4.5, ratio
+
+
+def test_extra_cost_steers_the_weights_and_the_simplices_but_not_the_reported_F():
+    # an uninformative image cost (F = D = 0 everywhere, as an ambiguous silhouette) and
+    # an extra cost toward a target (the keypoint term's role): the filter follows the
+    # extra cost, and FilterInfo.F stays the image's
+    cfg = ParticleFilterConfig(n_particles=96, partitioned_sampling=False, sigma_F=0.02, seed=3)
+    q0 = jnp.concatenate([jnp.zeros(20), jnp.array([0.0, 200.0, 1500.0])])
+    target = q0.at[MOVED[0]].set(0.6).at[MOVED[1]].set(-0.5)
+    lower, upper = search_box(q0[20:], RegistrationConfig())
+    flat = lambda points, obs: (jnp.zeros(points.shape[0]), jnp.zeros(points.shape[0]))
+    toward = lambda points, obs: _toy_cost(target)(points, obs)[0]
+    errs = {}
+    for name, extra in (("without", None), ("with", toward)):
+        state = init_state(q0, cfg)
+        step = jax.jit(lambda s: filter_step(s, None, np.ones(4, bool), lower, upper, cost_fn=flat, cfg=cfg,
+                                             extra_cost=extra))
+        for _ in range(12):
+            state, info = step(state)
+        errs[name] = float(jnp.abs(info.estimate - target)[jnp.array(MOVED)].sum())
+        assert float(jnp.abs(info.F).max()) == 0.0
+    assert errs["with"] < 0.35 * 1.1 < errs["without"], errs

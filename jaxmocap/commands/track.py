@@ -101,6 +101,11 @@ def add_input_options(p: argparse.ArgumentParser) -> None:
                    help="start from a known pose instead of calibrating on the first frame: the true pose of the "
                    "first frame of a sequence .npz with ground truth, or the pose of the first frame and the "
                    "calibrated shape of a track.json")
+    g.add_argument("--keypoints", default=None, metavar="FILE.npz",
+                   help="a 2-D detector's keypoints of the input's frames, added to the costs "
+                   "(jaxmocap.keypoints): 'keypoints' (T, 6, 3) x px, y px, confidence of l/r shoulder, elbow, "
+                   "wrist at the input's size, one row per frame, or MediaPipe's landmarks as "
+                   "experiments/peers/mediapipe_pose.py writes them")
     g.add_argument("--max-frames", type=int, default=None, metavar="N", help="track at most N frames")
     g.add_argument("--seconds", type=float, default=None, metavar="S",
                    help="track at most S seconds: of the input for files, of wall-clock time for a camera")
@@ -131,15 +136,18 @@ def parse_stream_address(text: str) -> tuple[str, int]:
 
 
 def run_tracking(source: Source, sinks: list[Sink], *, config: TrackerConfig, initial_pose=None,
-                 progress: bool = True, note=_note) -> Outcome:
+                 progress: bool = True, note=_note, keypoints=None) -> Outcome:
     """Prepare ``source`` (a camera records its background), then track it frame by frame
     into ``sinks`` (:func:`jaxmocap.io.track_source`); ``initial_pose``: the
-    ((angles, translation), shape) of :func:`load_initial_pose`, None to calibrate."""
+    ((angles, translation), shape) of :func:`load_initial_pose`, None to calibrate;
+    ``keypoints``: (T, K, 3) of :func:`jaxmocap.keypoints.load_keypoints`."""
     source.prepare()
+    if keypoints is not None and source.live:
+        raise ValueError("--keypoints goes with a video, images or a sequence file, not a camera")
     pose, shape = initial_pose if initial_pose is not None else (None, None)
     session = Session(camera=source.camera, background=source.background, config=config, initial_pose=pose,
                       shape=shape)
-    return track_source(source, session, sinks, progress=progress, note=note)
+    return track_source(source, session, sinks, progress=progress, note=note, keypoints=keypoints)
 
 
 def _summary(res: Outcome) -> str:
@@ -173,6 +181,11 @@ def _run(args) -> int:
     elif args.stream_wait:
         raise ValueError("--stream-wait needs --stream HOST:PORT")
     init = load_initial_pose(args.initial_pose) if args.initial_pose else None
+    keypoints = None
+    if args.keypoints is not None:
+        from ..keypoints import load_keypoints
+
+        keypoints = load_keypoints(args.keypoints)  # a bad file fails before anything is opened or written
     sinks = output_sinks(args.out, overlay=not args.no_overlay,
                          input=str(args.input) if args.input is not None else None) if args.out is not None else []
     with contextlib.ExitStack() as stack:
@@ -188,7 +201,8 @@ def _run(args) -> int:
                 while not server.wait_for_clients(args.stream_wait, timeout_s=0.5):
                     pass
             sinks.append(StreamSink(server))
-        res = run_tracking(source, sinks, config=config, initial_pose=init, progress=not args.no_progress)
+        res = run_tracking(source, sinks, config=config, initial_pose=init, progress=not args.no_progress,
+                           keypoints=keypoints)
         if server is not None:
             stats = server.stats()
             _note(f"stream: {len(stats)} receiver(s), {sum(x.sent for x in stats)} frames sent, "

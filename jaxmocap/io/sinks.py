@@ -258,9 +258,11 @@ def output_sinks(out_dir, *, overlay: bool = True, input: str | None = None) -> 
 
 
 def track_source(source: Source, session: Session, sinks: Sequence[Sink] = (), *, progress: bool = True,
-                 note: Callable[[str], None] = _stderr) -> Outcome:
+                 note: Callable[[str], None] = _stderr, keypoints=None) -> Outcome:
     """Track every frame of ``source`` (prepared) with ``session``, handing each to the
-    ``sinks``; then let each sink finish.
+    ``sinks``; then let each sink finish.  ``keypoints``: a 2-D detector's (T, K, 3) of
+    the input's frames by their index (:func:`jaxmocap.keypoints.load_keypoints`), each
+    pushed with its frame; a frame past the last row fails the run there.
 
     A failure or Ctrl-C at the first frame aborts the sinks (nothing is written) and
     raises (RuntimeError naming the frame and the cause, or KeyboardInterrupt).  Later,
@@ -286,7 +288,14 @@ def track_source(source: Source, session: Session, sinks: Sequence[Sink] = (), *
             try:
                 for frame in source.frames():
                     at = frame.index
-                    est = session.push(frame.image)
+                    if keypoints is None:
+                        est = session.push(frame.image)
+                    elif frame.index >= len(keypoints):
+                        raise ValueError(f"the keypoints have {len(keypoints)} rows, one per input frame; frame "
+                                         f"{frame.index} has none (give a row per frame, confidence 0 where the "
+                                         "detector found nothing)")
+                    else:
+                        est = session.push(frame.image, keypoints[frame.index])
                     if est is None:  # no face yet: tracking starts on the first frame that shows one
                         at = None
                         if bar is not None:

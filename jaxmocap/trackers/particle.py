@@ -45,9 +45,18 @@ def _filter_program(state, obs, moved, translation_prev, shape, *, model_key, ca
     lower, upper = box_around(translation_prev, box_mm)
     model = model_of(model_key)
     mesh = batch_mesh() if config.shard_particles else None
-    _, _, both = make_cost_fns(model, Camera(*camera_key), shape, render, mesh=mesh)
+    camera = Camera(*camera_key)
+    _, _, both = make_cost_fns(model, camera, shape, render, mesh=mesh)
+    extra = None
+    if obs.keypoints is not None and config.keypoint_weight > 0:  # static: without them the program is as before
+        from ..keypoints import keypoint_cost, model_keypoints_px
+
+        def extra(points, o):
+            uv = model_keypoints_px(points, camera, shape, model.proportions)
+            return config.keypoint_weight * keypoint_cost(uv, o.keypoints, config.keypoint_scale_px)
+
     return filter_step(state, prepare_observation(obs), moved, lower, upper, cost_fn=both, cfg=config,
-                       body=(shape, model.proportions))
+                       body=(shape, model.proportions), extra_cost=extra)
 
 
 def part_map(angles, translation, model, camera: Camera, shape) -> np.ndarray:
