@@ -110,7 +110,13 @@ class ParticleFilterConfig:
     """Particle filter settings.  ``sigma_F`` and ``sigma_D_px``: typical variability of
     F and D_C over a sequence (4.12); ``diffusion_scale``: S of (4.13);
     ``diffusion_std``: per-parameter standard deviation (default: the registration's
-    base step, about the largest frame-to-frame change at 25 fps)."""
+    base step, about the largest frame-to-frame change at 25 fps).
+
+    The defaults are the ablation's best on the development set's validation clips
+    (``experiments/ablation.py``, experiments/README.md "Particle filter ablation"):
+    deterministic resampling, local optimisation, kinematic jumps (10% of the
+    particles), end-effector diffusion (30%) and the pose prior in the weights, without
+    partitioned sampling (211 mm root-relative against 257 mm with it)."""
 
     n_particles: int = 200
     sigma_F: float = 0.08
@@ -118,7 +124,7 @@ class ParticleFilterConfig:
     diffusion_scale: float = 1.0
     diffusion_std: tuple[float, ...] = dataclasses.field(default_factory=_default_base_step)
     deterministic_resampling: bool = True
-    partitioned_sampling: bool = True
+    partitioned_sampling: bool = False
     #: tau of (4.20): the largest fraction of a part's overlap that changes between frames
     #: without motion; a part moved when its overlap change exceeds tau x its overlap.
     motion_tau: float = 0.05
@@ -127,7 +133,7 @@ class ParticleFilterConfig:
     #: curve; 0 = region only)
     edge_fraction: float = 0.3
     #: share of the particles replaced each frame by a kinematic jump of themselves
-    jump_fraction: float = 0.0
+    jump_fraction: float = 0.1
     #: share of the particles with one arm's four angles drawn uniformly over Table 2-1
     redetect_fraction: float = 0.0
     #: share of the particles whose arms diffuse in end-effector space
@@ -135,14 +141,14 @@ class ParticleFilterConfig:
     #: ``effector_std_depth_mm`` along its camera ray and ``effector_std_across_mm``
     #: across it, the elbow's swivel with ``effector_std_swivel_rad``), instead of in
     #: their four angles
-    effector_fraction: float = 0.0
+    effector_fraction: float = 0.3
     effector_std_across_mm: float = 20.0
     effector_std_depth_mm: float = 60.0
     effector_std_swivel_rad: float = 0.15
     #: the pose prior as a factor of the weights (:mod:`jaxmocap.prior`): ``log w`` gets
     #: ``prior_weight * log_ratio_to_box(a)`` added (0 = off), the mixture mixed with
     #: the uniform density over Table 2-1 at ``prior_mix``
-    prior_weight: float = 0.0
+    prior_weight: float = 0.5
     prior_mix: float = 0.1
     #: a detector's 2-D keypoints (:mod:`jaxmocap.keypoints`; only where the observation
     #: carries them): ``keypoint_weight x`` their robust reprojection cost (scale
@@ -160,6 +166,15 @@ class ParticleFilterConfig:
     #: turning it on there.
     shard_particles: bool = False
     seed: int = 0
+
+    @classmethod
+    def thesis(cls, **changes) -> "ParticleFilterConfig":
+        """The thesis's filter (chapter 4): CONDENSATION with deterministic resampling,
+        partitioned sampling and local optimisation, none of the later additions (no
+        proposal moves, no prior in the weights); ``changes`` replace fields."""
+        base = dict(deterministic_resampling=True, partitioned_sampling=True, local_optimisation=True,
+                    jump_fraction=0.0, redetect_fraction=0.0, effector_fraction=0.0, prior_weight=0.0)
+        return cls(**{**base, **changes})
 
     def compiled(self) -> "ParticleFilterConfig":
         """The part of this config a compiled filter step is keyed by: the ``seed`` only

@@ -102,7 +102,7 @@ def run_toy_filter(out: dict):
         return jnp.sqrt(jnp.mean(d ** 2, -1)) * 0.1, jnp.abs(d).max(-1)
 
     # 50 particles (padded to 52 over 4 devices), two families of 24 for the simplices
-    cfg = ParticleFilterConfig(n_particles=50, partitioned_sampling=False, sigma_F=0.02, seed=3)
+    cfg = ParticleFilterConfig.thesis(n_particles=50, partitioned_sampling=False, sigma_F=0.02, seed=3)
     for name, c in (("plain", cfg), ("sharded", dataclasses.replace(cfg, shard_particles=True))):
         step = jax.jit(lambda s, c=c: filter_step(s, None, np.ones(4, bool), lower, upper, cost_fn=cost, cfg=c))
         state, rows = init_state(q0, c), []
@@ -134,7 +134,7 @@ def run_tracker(out: dict):
         a = np.clip(a_true + np.deg2rad(rng.normal(0, 3, 20)), jm.ANGLE_MIN_RAD, jm.ANGLE_MAX_RAD)
         frames.append(observation_from_class_map(R.render_labels_reference(a, T0 + [5.0 * k, 0, 0], model=model,
                                                                            camera=cam)))
-    cfg = ParticleFilterConfig(n_particles=50, seed=2)
+    cfg = ParticleFilterConfig.thesis(n_particles=50, seed=2)
     last = {}
     for name, c in (("plain", cfg), ("sharded", dataclasses.replace(cfg, shard_particles=True))):
         tracker = ParticleFilterTracker(model_key=model.key, filter=c, calibrate=False)

@@ -82,7 +82,7 @@ MOVED = [jm.ANGLE_NAMES.index("l_shoulder_abduct"), jm.ANGLE_NAMES.index("l_elbo
 
 @pytest.mark.parametrize("variant", ["condensation", "deterministic", "local"])
 def test_filter_tracks_a_moving_target(variant):
-    cfg = ParticleFilterConfig(n_particles=96, deterministic_resampling=variant != "condensation",
+    cfg = ParticleFilterConfig.thesis(n_particles=96, deterministic_resampling=variant != "condensation",
                                local_optimisation=variant == "local", partitioned_sampling=False,
                                sigma_F=0.02, seed=3)
     q0 = jnp.concatenate([jnp.zeros(20), jnp.array([0.0, 200.0, 1500.0])])
@@ -121,8 +121,8 @@ def test_jump_moves_reach_the_other_side_of_the_depth_ambiguity():
     body = (None, jm.Proportions())
 
     def run(jump_fraction):
-        cfg = ParticleFilterConfig(n_particles=32, partitioned_sampling=False, local_optimisation=False,
-                                   sigma_F=0.01, jump_fraction=jump_fraction, seed=1)
+        cfg = ParticleFilterConfig.thesis(n_particles=32, partitioned_sampling=False, local_optimisation=False,
+                                          sigma_F=0.01, jump_fraction=jump_fraction, seed=1)
         step = jax.jit(lambda s: filter_step(s, None, np.ones(4, bool), lower, upper, cost_fn=_toy_cost(target),
                                              cfg=cfg, body=body))
         state = init_state(q0, cfg)
@@ -135,8 +135,8 @@ def test_jump_moves_reach_the_other_side_of_the_depth_ambiguity():
 
 
 def test_moves_keep_the_elite_and_the_box():
-    assert ParticleFilterConfig(n_particles=32, jump_fraction=0.5, redetect_fraction=0.5).move_counts() == (16, 15, 0)
-    cfg = ParticleFilterConfig(n_particles=32, redetect_fraction=1.0)
+    assert ParticleFilterConfig.thesis(n_particles=32, jump_fraction=0.5, redetect_fraction=0.5).move_counts() == (16, 15, 0)
+    cfg = ParticleFilterConfig.thesis(n_particles=32, redetect_fraction=1.0)
     assert cfg.move_counts() == (0, 31, 0)  # the undiffused elite is never moved
     with pytest.raises(ValueError, match="sum to at most 1"):
         ParticleFilterConfig(jump_fraction=0.7, redetect_fraction=0.5)
@@ -158,8 +158,8 @@ def test_moves_keep_the_elite_and_the_box():
 
 def test_estimate_mean_and_the_joints_moments():
     """The weighted mean and the per-joint covariance against NumPy over the particles."""
-    cfg = ParticleFilterConfig(n_particles=48, partitioned_sampling=False, local_optimisation=False, estimate="mean",
-                               diffusion_scale=2.0, seed=4)
+    cfg = ParticleFilterConfig.thesis(n_particles=48, partitioned_sampling=False, local_optimisation=False,
+                                      estimate="mean", diffusion_scale=2.0, seed=4)
     q0 = _arm_pose()
     lower, upper = search_box(q0[20:], RegistrationConfig())
     props = jm.Proportions()
@@ -185,8 +185,8 @@ def test_effector_diffusion_spreads_the_wrists_along_the_camera_ray():
     """With the end-effector diffusion alone (no angle diffusion), the particles' left
     wrists spread about 3x more along the camera ray than across it (60 mm / 20 mm);
     an arm that did not move (partitioned sampling) keeps its angles."""
-    cfg = ParticleFilterConfig(n_particles=256, local_optimisation=False, diffusion_scale=0.0, effector_fraction=1.0,
-                               effector_std_across_mm=20.0, effector_std_depth_mm=60.0, seed=2)
+    cfg = ParticleFilterConfig.thesis(n_particles=256, local_optimisation=False, diffusion_scale=0.0,
+                                      effector_fraction=1.0, effector_std_across_mm=20.0, effector_std_depth_mm=60.0, seed=2)
     q0 = _arm_pose()
     lower, upper = search_box(q0[20:], RegistrationConfig())
     moved = np.array([False, False, True, False])  # only the left arm moved
@@ -210,7 +210,7 @@ def test_extra_cost_steers_the_weights_and_the_simplices_but_not_the_reported_F(
     # an uninformative image cost (F = D = 0 everywhere, as an ambiguous silhouette) and
     # an extra cost toward a target (the keypoint term's role): the filter follows the
     # extra cost, and FilterInfo.F stays the image's
-    cfg = ParticleFilterConfig(n_particles=96, partitioned_sampling=False, sigma_F=0.02, seed=3)
+    cfg = ParticleFilterConfig.thesis(n_particles=96, partitioned_sampling=False, sigma_F=0.02, seed=3)
     q0 = jnp.concatenate([jnp.zeros(20), jnp.array([0.0, 200.0, 1500.0])])
     target = q0.at[MOVED[0]].set(0.6).at[MOVED[1]].set(-0.5)
     lower, upper = search_box(q0[20:], RegistrationConfig())

@@ -239,8 +239,8 @@ def test_the_registration_and_the_filter_take_the_prior_as_configured():
 
     cost = lambda p, o: (jnp.full(p.shape[0], 0.3), jnp.zeros(p.shape[0]))  # noqa: E731 (the image says nothing)
     lower, upper = search_box(t, RegistrationConfig())
-    cfg = ParticleFilterConfig(n_particles=8, local_optimisation=False, partitioned_sampling=False,
-                               diffusion_scale=0.0, prior_weight=0.5)
+    cfg = ParticleFilterConfig.thesis(n_particles=8, local_optimisation=False, partitioned_sampling=False,
+                                      diffusion_scale=0.0, prior_weight=0.5)
     state = init_state(q[0], cfg)
     state = state.__class__(state.particles.at[4:].set(q[1]), state.log_weights, state.key)
     new, _ = jax.jit(lambda s: filter_step(s, None, np.ones(4, bool), lower, upper, cost_fn=cost, cfg=cfg))(state)

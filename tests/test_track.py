@@ -18,7 +18,10 @@ THESIS_FRONTEND = jm.FrontendConfig(new_edge_gradient=0.0)
 #: and the registration (before RegistrationConfig.pose_prior_weight)
 GOLDEN_FAST = dataclasses.replace(FAST, frontend=THESIS_FRONTEND, registration=dataclasses.replace(
     FAST.registration, pose_prior_weight=0.0))
-GOLDEN_PF = dataclasses.replace(PF, frontend=THESIS_FRONTEND, registration=GOLDEN_FAST.registration)
+#: and the filter (before the ablation's defaults: partitioned sampling on, no moves, no prior)
+GOLDEN_FILTER = ParticleFilterConfig.thesis(n_particles=48)
+GOLDEN_PF = dataclasses.replace(PF, particle_filter=GOLDEN_FILTER, frontend=THESIS_FRONTEND,
+                                registration=GOLDEN_FAST.registration)
 GOLDEN = Path(__file__).parent / "data" / "golden_tracks.npz"
 
 
