@@ -212,3 +212,18 @@ def test_track_checks_the_keypoints_before_tracking():
 def test_keypoint_settings_are_checked(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_a_session_that_had_keypoints_gives_later_frames_zero_confidence_ones(ideal_obs):
+    # so that its compiled step keeps one structure (an observation with keypoints)
+    big = CAM.scaled(320, 240)
+    session = jm.Session(camera=big, config=jm.TrackerConfig(working_size=(160, 120), progress=False))
+    assert session._with_keypoints(ideal_obs, None).keypoints is None  # none given yet: as before
+    full = np.concatenate([big.project_np(np.asarray(jm.joints_cam_mm(
+        jnp.asarray(pose(), jnp.float32), jnp.asarray(T0, jnp.float32)))[list(KEYPOINT_ROWS)])[0],
+        np.ones((6, 1))], -1)
+    keyed = session._with_keypoints(ideal_obs, full)
+    np.testing.assert_allclose(np.asarray(keyed.keypoints)[:, :2], true_keypoints(pose(), T0)[:, :2], atol=1e-3)
+    later = session._with_keypoints(ideal_obs, None)
+    assert later.keypoints is not None and np.all(np.asarray(later.keypoints)[:, 2] == 0)
+    assert jax.tree_util.tree_structure(later) == jax.tree_util.tree_structure(keyed)
