@@ -76,7 +76,7 @@ def prepare_observation(observation: Observation) -> PreparedObservation:
         class_count=jnp.sum(masks, axis=(1, 2)).astype(jnp.int32),
         labels=labels,
         edge_distance_px=jnp.asarray(observation.edge_distance_px, jnp.float32),
-        keypoints=getattr(observation, "keypoints", None),
+        keypoints=observation.keypoints,
     )
 
 

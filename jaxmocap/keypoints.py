@@ -140,6 +140,18 @@ def keypoint_cost(model_px, keypoints, scale_px: float):
     return jnp.sum(rho * w, axis=-1) / jnp.maximum(jnp.sum(w), 1e-6)
 
 
+def weighted_keypoint_cost(points, keypoints, *, weight: float, scale_px: float, camera, shape, proportions):
+    """``weight x`` :func:`keypoint_cost` (...,) of poses ``points`` (..., 23) against
+    ``keypoints`` (K, 3), or zeros where ``keypoints`` is None or ``weight`` 0 (a static
+    choice while tracing: the program without keypoints is the one without the term).
+    The trackers' keypoint term (the registration's objective, the filter's
+    ``extra_cost``).  Jittable."""
+    if keypoints is None or not weight:
+        return jnp.zeros(points.shape[:-1], jnp.float32)
+    uv = model_keypoints_px(points, camera, shape, proportions)
+    return weight * keypoint_cost(uv, keypoints, scale_px)
+
+
 def keypoint_cost_reference(angles, translation, keypoints, *, camera, shape=None, proportions=None,
                             scale_px: float) -> float:
     """:func:`keypoint_cost` of one pose, computed joint by joint in NumPy (the test's

@@ -209,12 +209,10 @@ def keypoint_term(points, obs, *, model, camera, shape, cfg: RegistrationConfig)
     """``keypoint_weight x`` the keypoint cost (...,) of poses ``points`` (..., 23), or 0
     where the observation has no keypoints (a static choice: the program without them is
     the one without this term)."""
-    if getattr(obs, "keypoints", None) is None or not cfg.keypoint_weight:
-        return jnp.zeros(points.shape[:-1], jnp.float32)
-    from .keypoints import keypoint_cost, model_keypoints_px
+    from .keypoints import weighted_keypoint_cost
 
-    uv = model_keypoints_px(points, camera, shape, model.proportions)
-    return cfg.keypoint_weight * keypoint_cost(uv, obs.keypoints, cfg.keypoint_scale_px)
+    return weighted_keypoint_cost(points, obs.keypoints, weight=cfg.keypoint_weight, scale_px=cfg.keypoint_scale_px,
+                                  camera=camera, shape=shape, proportions=model.proportions)
 
 
 def register_simplices(

@@ -49,11 +49,12 @@ def _filter_program(state, obs, moved, translation_prev, shape, *, model_key, ca
     _, _, both = make_cost_fns(model, camera, shape, render, mesh=mesh)
     extra = None
     if obs.keypoints is not None and config.keypoint_weight > 0:  # static: without them the program is as before
-        from ..keypoints import keypoint_cost, model_keypoints_px
+        from ..keypoints import weighted_keypoint_cost
 
         def extra(points, o):
-            uv = model_keypoints_px(points, camera, shape, model.proportions)
-            return config.keypoint_weight * keypoint_cost(uv, o.keypoints, config.keypoint_scale_px)
+            return weighted_keypoint_cost(points, o.keypoints, weight=config.keypoint_weight,
+                                          scale_px=config.keypoint_scale_px, camera=camera, shape=shape,
+                                          proportions=model.proportions)
 
     return filter_step(state, prepare_observation(obs), moved, lower, upper, cost_fn=both, cfg=config,
                        body=(shape, model.proportions), extra_cost=extra)
