@@ -1,9 +1,11 @@
 """The particle filter's ablation (thesis Figures 4-11 to 4-17, extended): CONDENSATION
 alone, then each heuristic added in turn (deterministic resampling, partitioned
 sampling, local optimisation, kinematic jumps, the end-effector diffusion, the pose
-prior), each removed from the full set, and the full set at 100, 200, 500 and 1,000
-particles; root-relative error, mistracked frames, jitter and time per frame on the
-development set and the GRETA-style four.
+prior), each removed from the full set, the full set at 100, 200, 500 and 1,000
+particles, and the offline smoothing: the filter's defaults followed by
+``jaxmocap.smooth.refine_sequence`` (``default+smoothing``, scored beside the same run's
+unrefined track, ``default``); root-relative error, mistracked frames, jitter and time
+per frame on the development set and the GRETA-style four.
 
     python experiments/ablation.py [--devset data/devset] [--split validation] [--frames N] [--clips N]
                                    [--only NAME,NAME] [--out results/ablation]
@@ -44,6 +46,10 @@ HEURISTICS = {
 OFF = {name: {field: (False if isinstance(value, bool) else 0.0) for field, value in on.items()}
        for name, on in HEURISTICS.items()}
 PARTICLES = (100, 200, 500, 1000)
+#: the filter's defaults (the validation's best variant) followed by the offline sequence
+#: refinement (``jaxmocap.smooth.refine_sequence``, its defaults); the same run also
+#: scores the filter's track before the refinement as ``default``
+SMOOTHED = "default+smoothing"
 
 
 def variants(n_particles: int = 200) -> dict:
@@ -63,6 +69,7 @@ def variants(n_particles: int = 200) -> dict:
         out[f"full-{name}"] = dataclasses.replace(full, **off)
     for n in PARTICLES:
         out[f"full@{n}"] = dataclasses.replace(full, n_particles=n)
+    out[SMOOTHED] = ParticleFilterConfig(n_particles=n_particles)
     return out
 
 
@@ -80,9 +87,52 @@ def variant_job(variant: str, filter_config: dict, clip: dict, frames: int | Non
     from jaxmocap.serialize import from_json
 
     cfg = from_json(ParticleFilterConfig, filter_config)
-    row = accuracy.run_tracker(variant, tracker_config(cfg), clip, frames)
-    row["particles"] = cfg.n_particles
+    if variant == SMOOTHED:
+        row = smoothed_run(variant, tracker_config(cfg), clip, frames)
+    else:
+        row = accuracy.run_tracker(variant, tracker_config(cfg), clip, frames)
+    for r in (row, row.get("before", {})):
+        r["particles"] = cfg.n_particles
     row["filter_config"] = dataclasses.asdict(cfg)
+    return row
+
+
+def smoothed_run(name: str, config, clip: dict, frames: int | None) -> dict:
+    """The tracker on the clip's first ``frames`` frames (as ``accuracy.run_tracker``
+    gives them to ``jaxmocap.track``), then ``refine_sequence`` over the frames it
+    tracked against the observations it saw: the row scores the refined track (its
+    seconds per frame: the tracker's median plus the refinement's mean share), and
+    ``before`` the tracker's own."""
+    import time
+
+    import accuracy
+    import smoothing
+
+    import jaxmocap as jm
+    from jaxmocap.camera import working_camera
+    from jaxmocap.smooth import SmoothConfig, refine_sequence
+
+    seq = jm.load_sequence(clip["path"])
+    T = seq.n_frames if frames is None else min(frames, seq.n_frames)
+    seq = dataclasses.replace(seq, frames=seq.frames[:T])
+    row = dict(tracker=name, clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
+    t0 = time.perf_counter()
+    try:
+        tr, obs = smoothing.track_with_observations(seq, T, config)
+    except Exception as e:  # the start failed: no face, the calibration, the background
+        row.update(status="start_failed", error=f"{type(e).__name__}: {e}", wall_s=time.perf_counter() - t0)
+        return row
+    row["status"] = "complete"
+    before = accuracy.score_track(dict(row, tracker="default"), tr, seq)
+    if before["status"] == "start_failed":
+        return before
+    t1 = time.perf_counter()
+    refined = refine_sequence(tr, obs, camera=working_camera(seq.camera, config.working_size), config=SmoothConfig())
+    refine_s = time.perf_counter() - t1
+    row = accuracy.score_track(row, refined, seq)
+    row.update(wall_s=time.perf_counter() - t0, refine_seconds=refine_s, before=before,
+               seconds_per_frame=row["seconds_per_frame"] + refine_s / tr.n_frames)
+    row["fps"] = 1.0 / row["seconds_per_frame"]
     return row
 
 
@@ -94,6 +144,17 @@ def jobs(names: list[str], todo: list[dict], frames: int | None) -> list:
     return [Job(f"{name}/{clip['name']}", "ablation:variant_job",
                 dict(variant=name, filter_config=to_json(every[name]), clip=clip, frames=frames), path=(str(HERE),))
             for name in names for clip in todo]
+
+
+def with_unrefined(results: list[dict], names: list[str]) -> tuple[list[dict], list[str]]:
+    """The smoothed runs' tracks before their refinement added as the rows of
+    ``default``, listed before the smoothed variant (same frames, same run)."""
+    if SMOOTHED not in names:
+        return results, names
+    before = [r["before"] for r in results if r["tracker"] == SMOOTHED and "before" in r]
+    names = list(names)
+    names.insert(names.index(SMOOTHED), "default")
+    return results + before, names
 
 
 def table(results: list[dict], names: list[str]) -> str:
@@ -135,7 +196,8 @@ def plot(results: list[dict], names: list[str], out: Path) -> None:
         ax[0].barh([n for n, _ in have], [s[0] for _, s in have])
         ax[0].set_xlabel("root-relative error of elbows and wrists (mm)")
         ax[1].barh([n for n, _ in have], [s[1] for _, s in have])
-        ax[1].set_xlabel("seconds per frame (median)")
+        ax[1].set_xlabel("seconds per frame (median; log scale)")
+        ax[1].set_xscale("log")  # the offline smoothing costs 20x a filter step
         ax[1].set_yticks([])
         fig.tight_layout()
         fig.savefig(out / "ablation.png", dpi=100)
@@ -177,6 +239,7 @@ def main(argv=None) -> int:
     if unknown:
         raise SystemExit(f"--only: unknown variants {', '.join(unknown)}; known: {', '.join(every)}")
     results = [r["result"] for r in studies.run_from_args(jobs(names, todo, args.frames), out, args)]
+    results, names = with_unrefined(results, names)
     md = table(results, names)
     (out / "ablation.md").write_text(md)
     plot(results, names, out)

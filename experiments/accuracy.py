@@ -144,7 +144,6 @@ def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: st
     """One tracker on one clip, scored; ``landmarks``: a MediaPipe landmark file of the
     clip (:func:`mediapipe_landmarks`) whose 2-D landmarks go in as keypoints."""
     import jaxmocap as jm
-    from jaxmocap.evaluate import motion_errors
 
     seq = jm.load_sequence(clip["path"])
     T = seq.n_frames if frames is None else min(frames, seq.n_frames)
@@ -167,6 +166,14 @@ def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: st
         row.update(status="start_failed", error=f"{type(e).__name__}: {e}", wall_s=time.perf_counter() - t0)
         return row
     row["wall_s"] = time.perf_counter() - t0
+    return score_track(row, tr, seq)
+
+
+def score_track(row: dict, tr, seq) -> dict:
+    """``row`` with ``tr``'s errors against the clip's truth, its frames and seconds per
+    frame (``status`` start_failed where nothing was tracked)."""
+    from jaxmocap.evaluate import motion_errors
+
     if tr is None or tr.n_frames == 0:
         row["status"] = "start_failed"
         return row

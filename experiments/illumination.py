@@ -34,6 +34,7 @@ LABEL = {BackgroundMethod.GRADIENT_CHROMA: "ours (gradient + chroma)", Backgroun
          BackgroundMethod.MOG2: "MOG2 (Zivkovic GMM)"}
 JUST_AFTER = 10
 CHROMA_FLOORS = (2.0, 3.0, 4.0, 5.0)
+LUMINANCE_THRESHOLDS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)
 
 
 def run_method(cfg, seq, face_box=None):
@@ -129,6 +130,8 @@ def main(argv=None):
         ("MOG2, OpenCV auto rate", FrontendConfig(background_method=BackgroundMethod.MOG2, mog2_learning_rate=-1.0), None),
     ]
     sweep = [(f"ours, chroma floor {v:g}", FrontendConfig(min_chroma_std=v), None) for v in CHROMA_FLOORS]
+    sweep += [(f"ours, luminance threshold {v:g}", FrontendConfig(luminance_threshold=v), None)
+              for v in LUMINANCE_THRESHOLDS]
     masks, rows, face_box = {}, [], None
     for label, cfg, key in variants + sweep:
         mk, times, face_box = run_method(cfg, seq, face_box)
@@ -136,7 +139,8 @@ def main(argv=None):
             masks[key] = mk
         row = {"variant": label, "method": cfg.background_method.value, "ms_per_frame_median": 1e3 * float(np.median(times)),
                "thesis_ms_160x120": THESIS_MS[cfg.background_method] if key is not None else None,
-               "min_chroma_std": cfg.min_chroma_std, "mog2_learning_rate": cfg.mog2_learning_rate}
+               "min_chroma_std": cfg.min_chroma_std, "luminance_threshold": cfg.luminance_threshold,
+               "mog2_learning_rate": cfg.mog2_learning_rate}
         for name, idx in sets.items():
             for kk, v in pooled(mk, truth, idx).items():
                 row[f"{name}_{kk}"] = v
@@ -146,7 +150,7 @@ def main(argv=None):
           f"; foreground precision P and recall R pooled over frames")
     header = (f"{'method':34s}{'P before':>9s}{'R before':>9s}{'P after':>9s}{'R after':>9s}"
               f"{'P 1st10':>9s}{'R 1st10':>9s}{'ms/frame':>10s}{'thesis ms':>10s}")
-    for title, block in (("Table 3-1 / Figure 3-6", rows[: len(variants)]), ("chroma floor sweep (ours)", rows[len(variants):])):
+    for title, block in (("Table 3-1 / Figure 3-6", rows[: len(variants)]), ("chroma floor and luminance sweeps (ours)", rows[len(variants):])):
         print(title)
         print(header)
         for r in block:

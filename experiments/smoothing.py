@@ -30,16 +30,16 @@ from pathlib import Path
 import numpy as np
 
 
-def track_with_observations(seq, frames: int):
-    """(Track, observations): ``frames`` frames of ``seq`` tracked by the default
-    registration from the first frame it starts on (fewer where the clip ends first),
-    and the observation of each tracked frame as the tracker saw it."""
+def track_with_observations(seq, frames: int, config=None):
+    """(Track, observations): ``frames`` frames of ``seq`` tracked by ``config`` (default
+    the default registration) from the first frame it starts on (fewer where the clip
+    ends first), and the observation of each tracked frame as the tracker saw it."""
     import jaxmocap as jm
     from jaxmocap.camera import working_camera
     from jaxmocap.frontend import Frontend
     from jaxmocap.track import check_frames, resize_to
 
-    config = jm.TrackerConfig(progress=False)
+    config = config or jm.TrackerConfig(progress=False)
     wc = working_camera(seq.camera, config.working_size)
     bg = np.stack([resize_to(b, wc) for b in check_frames(seq.background, seq.camera, "background")])
     frontend = Frontend(config.frontend).learn_background(bg)  # as Session learns it

@@ -120,7 +120,7 @@ def test_foreground_of_pasted_person(method):
 
 
 def test_background_probability_is_max_of_the_two():
-    cfg, model = _scene(BackgroundMethod.GRADIENT_CHROMA)
+    cfg, model = _scene(BackgroundMethod.GRADIENT_CHROMA, luminance_threshold=0.0)  # the thesis's model
     frames, maps = toy_frames(1, seed=7)
     f = frame_features(frames[0], cfg)
     p = model.background_probability(f)
@@ -154,3 +154,55 @@ def test_open_close_removes_specks_and_fills_holes():
     out = open_close(m, 3, 5)
     assert out[20, 20] and not out[2, 2]
     assert abs(int(out.sum()) - 400) < 20
+
+
+def _grey_wall(h=60, w=80, level=150, n=10, seed=0):
+    """Flat grey empty-scene frames (sensor noise of 1.5 levels), BGR uint8."""
+    rng = np.random.default_rng(seed)
+    return np.clip(np.rint(level + rng.normal(0, 1.5, (n, h, w, 3))), 0, 255).astype(np.uint8)
+
+
+def test_luminance_finds_a_grey_shirt_before_a_grey_wall():
+    """A darker grey patch has the wall's chrominance and no texture: the thesis's model
+    (orientation + chrominance) calls it background, the luminance term foreground."""
+    bg = _grey_wall()
+    frame = _grey_wall(n=1, seed=1)[0]
+    frame[15:45, 25:55] = np.clip(frame[15:45, 25:55].astype(int) - 45, 0, 255).astype(np.uint8)  # 30% darker
+    truth = np.zeros(frame.shape[:2], bool)
+    truth[15:45, 25:55] = True
+    found = {}
+    for threshold in (0.0, 0.2):
+        cfg = FrontendConfig(luminance_threshold=threshold)
+        model = GradientChromaModel(cfg)
+        model.learn(bg)
+        found[threshold] = open_close(model.raw_foreground(frame), cfg.open_px, 0)
+    assert found[0.0][truth].mean() < 0.3  # only the patch's outline (orientation) is found
+    p, r = _pr(found[0.2], truth)
+    assert p > 0.95 and r > 0.9, (p, r)
+
+
+@pytest.mark.parametrize("gain", ["global", "ramp"])
+def test_luminance_follows_the_light(gain):
+    """A light 40% brighter over the whole scene, or a smooth ramp of brightness across
+    it, is absorbed by the local gain: nothing becomes foreground; the shirt before the
+    wall is still found under the brighter light."""
+    bg = _grey_wall(level=120)
+    frame = _grey_wall(n=1, level=120, seed=2)[0].astype(np.float64)
+    h, w = frame.shape[:2]
+    scale = 1.4 if gain == "global" else np.linspace(0.8, 1.3, w)[None, :, None]
+    cfg = FrontendConfig(luminance_threshold=0.2)
+    model = GradientChromaModel(cfg)
+    model.learn(bg)
+    lit = np.clip(np.rint(frame * scale), 0, 255).astype(np.uint8)
+    assert open_close(model.raw_foreground(lit), cfg.open_px, 0).mean() < 0.01
+    shirt = frame.copy()
+    shirt[15:45, 25:55] *= 0.65
+    fg = open_close(model.raw_foreground(np.clip(np.rint(shirt * scale), 0, 255).astype(np.uint8)), cfg.open_px, 0)
+    assert fg[20:40, 30:50].mean() > 0.95 and fg[:, :15].mean() < 0.01
+
+
+def test_luminance_settings_are_checked():
+    with pytest.raises(ValueError, match="luminance_threshold"):
+        FrontendConfig(luminance_threshold=-0.1)
+    with pytest.raises(ValueError, match="luminance_gain_sigma_px"):
+        FrontendConfig(luminance_gain_sigma_px=0.0)

@@ -34,6 +34,20 @@ def test_the_ablation_adds_and_removes_one_heuristic_at_a_time():
     assert v["+prior"] == full
 
 
+def test_the_ablation_smooths_the_filters_defaults_and_reports_both():
+    import ablation
+
+    from jaxmocap.filter import ParticleFilterConfig
+
+    assert ablation.variants(200)[ablation.SMOOTHED] == ParticleFilterConfig(n_particles=200)
+    row = dict(clip="c", split="validation", status="complete", particles=200)
+    smoothed = dict(row, tracker=ablation.SMOOTHED, before=dict(row, tracker="default"))
+    results, names = ablation.with_unrefined([smoothed, dict(row, tracker="+local")], ["+local", ablation.SMOOTHED])
+    assert names == ["+local", "default", ablation.SMOOTHED]
+    assert [r["tracker"] for r in results] == [ablation.SMOOTHED, "+local", "default"]
+    assert ablation.with_unrefined([row], ["+local"]) == ([row], ["+local"])
+
+
 def test_accuracy_variants_replace_nested_fields():
     import accuracy
 

@@ -13,8 +13,9 @@ from jaxmocap.track import Session, TrackerConfig, TrackingError, check_frames, 
 
 FAST = TrackerConfig(registration=jm.RegistrationConfig(region_iters=40, edge_iters=20), progress=False)
 PF = dataclasses.replace(FAST, particle_filter=ParticleFilterConfig(n_particles=48))
-#: the front end the golden tracks were recorded with (before FrontendConfig.new_edge_gradient)
-THESIS_FRONTEND = jm.FrontendConfig(new_edge_gradient=0.0)
+#: the front end the golden tracks were recorded with (before FrontendConfig.new_edge_gradient
+#: and luminance_threshold)
+THESIS_FRONTEND = jm.FrontendConfig(new_edge_gradient=0.0, luminance_threshold=0.0)
 #: and the registration (before RegistrationConfig.pose_prior_weight)
 GOLDEN_FAST = dataclasses.replace(FAST, frontend=THESIS_FRONTEND, registration=dataclasses.replace(
     FAST.registration, pose_prior_weight=0.0))

@@ -13,6 +13,8 @@ from .config import BackgroundMethod, FrontendConfig
 from .deriche import deriche_gradient
 
 _TWO_PI = 2.0 * math.pi
+#: grey levels added to the luminance before its log ratio (dark pixels' noise)
+_LUMA_OFFSET = 4.0
 
 
 class FrameFeatures(NamedTuple):
@@ -103,6 +105,8 @@ class GradientChromaModel:
         self.chroma_mean_cb = np.ascontiguousarray(self.chroma_mean[..., 1])
         self.chroma_inv = np.stack([var_b / det, -cov / det, var_r / det], 0).astype(np.float32)
         self._two_b = np.ascontiguousarray(2.0 * self.chroma_inv[1])
+        luma = np.mean([f.ycrcb[..., 0] for f in features], axis=0, dtype=np.float64)
+        self.log_luma = np.log(luma + _LUMA_OFFSET).astype(np.float32)
         self.shape = ux.shape
 
     def mahalanobis_sq(self, f: FrameFeatures) -> tuple[np.ndarray, np.ndarray]:
@@ -128,11 +132,61 @@ class GradientChromaModel:
         return np.exp(-0.5 * np.minimum(m_theta, m_c))
 
     def raw_foreground(self, frame: np.ndarray, f: FrameFeatures | None = None) -> np.ndarray:
+        """Foreground where neither the orientation nor the chrominance matches the
+        background; with ``luminance_threshold`` the chrominance's match counts only
+        where the brightness did not change either (:meth:`luminance_changed`)."""
         cfg = self.config
         if f is None:
             f = frame_features(frame, cfg)
         m_theta, m_c = self.mahalanobis_sq(f)
-        return cv2.min(m_theta, m_c) > cfg.mahalanobis_sq(cfg.background_threshold)
+        limit = cfg.mahalanobis_sq(cfg.background_threshold)
+        if cfg.luminance_threshold <= 0:  # the thesis's model
+            return cv2.min(m_theta, m_c) > limit
+        by_orientation, by_chroma = m_theta <= limit, m_c <= limit
+        by_chroma &= ~self.luminance_changed(f, by_orientation, by_chroma)
+        return ~(by_orientation | by_chroma)
+
+    def luminance_changed(self, f: FrameFeatures, by_orientation: np.ndarray, by_chroma: np.ndarray) -> np.ndarray:
+        """Where the frame's brightness departs from the empty scene's by more than
+        ``luminance_threshold`` in log ratio, after the light's gain.  The gain starts
+        as the median log ratio of the pixels the orientation or the chrominance calls
+        background; then, twice, as the local mean (normalised convolution, a Gaussian
+        of ``luminance_gain_sigma_px``) over the pixels the orientation calls background
+        (illumination-invariant: always trusted) and those the chrominance calls
+        background whose brightness did not change.  A grey shirt before a grey wall has
+        the wall's chrominance but not its brightness; a light switched on changes the
+        gain of the background around it too.  bool (H, W)."""
+        cfg = self.config
+        log_ratio = np.log(f.ycrcb[..., 0].astype(np.float32) + _LUMA_OFFSET) - self.log_luma
+        background = by_orientation | by_chroma
+        if not background.any():
+            return np.zeros_like(background)
+        height, width = background.shape
+        sigma = cfg.luminance_gain_sigma_px * width / 160.0
+        # the gain is smooth: computed on a grid `step` times coarser (sigma about 5 cells),
+        # with two box filters whose variance (w^2 - 1) / 6 is the Gaussian's (OpenCV's box
+        # filter costs the same at any width), and interpolated back
+        step = max(1, int(sigma // 5))
+        coarse = (max(1, width // step), max(1, height // step))
+        box = max(1, int(round(math.sqrt(6.0 * (sigma / step) ** 2 + 1.0)))) | 1  # odd: centred
+
+        def smooth(a):
+            a = cv2.resize(a, coarse, interpolation=cv2.INTER_AREA)
+            for _ in range(2):
+                a = cv2.boxFilter(a, -1, (box, box), borderType=cv2.BORDER_REPLICATE)
+            return a
+
+        sample = background[::4, ::4]  # the median of every 16th pixel: a start, refined below
+        overall = np.float32(np.median(log_ratio[::4, ::4][sample] if sample.any() else log_ratio[background]))
+        changed = np.abs(log_ratio - overall) > cfg.luminance_threshold
+        for _ in range(2):
+            weight = (by_orientation | (by_chroma & ~changed)).astype(np.float32)
+            mass = smooth(weight)
+            gain = smooth(log_ratio * weight) / np.maximum(mass, 1e-3)
+            gain[mass <= 1e-3] = overall  # no trusted pixel within reach
+            gain = cv2.resize(gain, (width, height), interpolation=cv2.INTER_LINEAR)
+            changed = np.abs(log_ratio - gain) > cfg.luminance_threshold
+        return changed
 
     def new_edges(self, f: FrameFeatures) -> np.ndarray:
         """Thin edges (Canny on the frame's Deriche gradient, hysteresis at half and all

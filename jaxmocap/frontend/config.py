@@ -93,6 +93,27 @@ class FrontendConfig:
       sequence's precision / recall before the change 0.996 / 0.927 off, 0.994 / 0.936
       at 3, after it 0.931 / 0.954 off, 0.900 / 0.958 at 3: the sunlit patch's outline).
 
+      Luminance (not in the thesis): the chrominance ignores brightness, so a grey shirt
+      before a grey wall matches the wall and, where the wall is flat, vanishes (the
+      thesis's model called a quarter of the development set's true arm pixels and a sixth
+      of its clothes pixels background). With ``luminance_threshold`` > 0 a chrominance
+      match counts only where the log ratio of the frame's luminance (Y + 4) to the empty
+      scene's mean, minus the light's local gain, is within the threshold; an orientation
+      match counts as before. The gain is the median log ratio of the background, then
+      twice its normalised convolution with a Gaussian of ``luminance_gain_sigma_px`` (at
+      160 px; on a grid about sigma / 5 coarser) over the pixels matched by orientation
+      and the chrominance matches whose brightness held
+      (:meth:`GradientChromaModel.luminance_changed`), so that a light switched on or an
+      exposure change moves the gain instead of the foreground. Chosen with
+      ``experiments/segmentation_devset.py`` and ``experiments/illumination.py``: on the
+      validation clips at 160x120 (IoU of head / arms / silhouette) 0.545 / 0.546 / 0.797
+      off, 0.623 / 0.605 / 0.844 at 0.2, 0.627 / 0.618 / 0.870 at 0.15, 0.690 / 0.700 /
+      0.891 at 0.1; the sunlight sequence's precision after the change 0.904 off, 0.904 /
+      0.873 / 0.748 at 0.2 / 0.15 / 0.1, its recall before it 0.922 off, 0.952 at 0.2. 0.2
+      is the smallest threshold tried that keeps the precision under the light change. A
+      shadow the subject casts on a flat wall, darker than exp(-0.2) = 0.82 of it, becomes
+      foreground; set 0 for the thesis's model.
+
       ``rgb_threshold`` (levels, largest channel difference) for the naive method.
       ``mog2_*``: OpenCV's MOG2 settings (its defaults for history, variance threshold
       and shadow detection; shadows count as background) and the learning rate used in
@@ -165,6 +186,8 @@ class FrontendConfig:
     max_orientation_std_rad: float = 0.5
     min_chroma_std: float = 4.0
     background_threshold: float = 0.01
+    luminance_threshold: float = 0.2
+    luminance_gain_sigma_px: float = 20.0
     new_edge_gradient: float = 3.0
     rgb_threshold: float = 30.0
     mog2_history: int = 500
@@ -209,9 +232,11 @@ class FrontendConfig:
             raise TypeError(f"background_method must be a BackgroundMethod, got {self.background_method!r}")
         if not isinstance(self.unmatched, Unmatched):
             raise TypeError(f"unmatched must be an Unmatched, got {self.unmatched!r}")
+        if not (self.luminance_threshold >= 0 and math.isfinite(self.luminance_threshold)):
+            raise ValueError(f"FrontendConfig.luminance_threshold must be >= 0 (0: off), got {self.luminance_threshold}")
         for name in ("deriche_alpha", "deriche_tol", "min_orientation_std_rad", "max_orientation_std_rad", "min_chroma_std", "rgb_threshold",
                      "mog2_var_threshold", "face_scale_factor", "min_hue_std", "min_saturation_std",
-                     "head_ellipse_scale", "head_search_scale", "edge_high"):
+                     "head_ellipse_scale", "head_search_scale", "edge_high", "luminance_gain_sigma_px"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"FrontendConfig.{name} must be positive, got {v}")

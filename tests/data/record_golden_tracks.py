@@ -3,7 +3,7 @@
 They were recorded with the per-frame loop that ``jaxmocap.track`` had before the
 trackers became init/step objects (commit 34e6c39), on the first frames of the
 ``raising_arms`` gesture (seed 1, 160x120) through the real front end (the thesis's:
-``FrontendConfig(new_edge_gradient=0)`` in today's terms, and no pose prior:
+``FrontendConfig(new_edge_gradient=0, luminance_threshold=0)`` in today's terms, and no pose prior:
 ``RegistrationConfig(pose_prior_weight=0)``):
 the single-hypothesis registration (40 region + 20 edge iterations) from the true first
 pose and from a calibrated first frame, and the particle filter (48 particles) from the
@@ -23,7 +23,7 @@ from jaxmocap.filter import ParticleFilterConfig
 from jaxmocap.synth import make_sequence
 
 FAST = jm.TrackerConfig(registration=jm.RegistrationConfig(region_iters=40, edge_iters=20, pose_prior_weight=0.0),
-                        progress=False, frontend=jm.FrontendConfig(new_edge_gradient=0.0))
+                        progress=False, frontend=jm.FrontendConfig(new_edge_gradient=0.0, luminance_threshold=0.0))
 # the filter as it was then (the defaults before the ablation's: partitioned sampling, no moves, no prior)
 PF = dataclasses.replace(FAST, particle_filter=ParticleFilterConfig.thesis(n_particles=48))
 
