@@ -113,10 +113,12 @@ class ParticleFilterConfig:
     base step, about the largest frame-to-frame change at 25 fps).
 
     The defaults are the ablation's best on the development set's validation clips
-    (``experiments/ablation.py``, experiments/README.md "Particle filter ablation"):
-    deterministic resampling, local optimisation, kinematic jumps (10% of the
-    particles), end-effector diffusion (30%) and the pose prior in the weights, without
-    partitioned sampling (211 mm root-relative against 257 mm with it)."""
+    (``experiments/ablation.py``, experiments/README.md "Particle filter ablation"),
+    measured with the front end's luminance term: the full set, i.e. deterministic
+    resampling, partitioned sampling, local optimisation, kinematic jumps (10% of the
+    particles), end-effector diffusion (30%) and the pose prior in the weights (232.7 mm
+    root-relative against 245.3 mm without partitioned sampling; with the thesis's
+    background model it was the other way round, 257.0 against 211.2 mm)."""
 
     n_particles: int = 200
     sigma_F: float = 0.08
@@ -124,7 +126,7 @@ class ParticleFilterConfig:
     diffusion_scale: float = 1.0
     diffusion_std: tuple[float, ...] = dataclasses.field(default_factory=_default_base_step)
     deterministic_resampling: bool = True
-    partitioned_sampling: bool = False
+    partitioned_sampling: bool = True
     #: tau of (4.20): the largest fraction of a part's overlap that changes between frames
     #: without motion; a part moved when its overlap change exceeds tau x its overlap.
     motion_tau: float = 0.05
