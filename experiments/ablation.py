@@ -108,20 +108,16 @@ def smoothed_run(name: str, config, clip: dict, frames: int | None) -> dict:
     import accuracy
     import smoothing
 
-    import jaxmocap as jm
     from jaxmocap.camera import working_camera
     from jaxmocap.smooth import SmoothConfig, refine_sequence
 
-    seq = jm.load_sequence(clip["path"])
-    T = seq.n_frames if frames is None else min(frames, seq.n_frames)
+    seq, T, row = accuracy.clip_row(name, clip, frames)
     seq = dataclasses.replace(seq, frames=seq.frames[:T])
-    row = dict(tracker=name, clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
     t0 = time.perf_counter()
     try:
         tr, obs = smoothing.track_with_observations(seq, T, config)
     except Exception as e:  # the start failed: no face, the calibration, the background
-        row.update(status="start_failed", error=f"{type(e).__name__}: {e}", wall_s=time.perf_counter() - t0)
-        return row
+        return accuracy.start_failed(row, e, t0)
     row["status"] = "complete"
     before = accuracy.score_track(dict(row, tracker="default"), tr, seq)
     if before["status"] == "start_failed":

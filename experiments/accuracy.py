@@ -140,14 +140,28 @@ def run_start(config, clip: dict) -> dict:
     return row
 
 
+def clip_row(name: str, clip: dict, frames: int | None):
+    """(sequence, frames tracked T, the result row's header) of a tracker run on a clip:
+    its first ``frames`` frames (all when None)."""
+    import jaxmocap as jm
+
+    seq = jm.load_sequence(clip["path"])
+    T = seq.n_frames if frames is None else min(frames, seq.n_frames)
+    return seq, T, dict(tracker=name, clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
+
+
+def start_failed(row: dict, error: Exception, t0: float) -> dict:
+    """``row`` of a run whose start failed (no face, the calibration, the background)."""
+    row.update(status="start_failed", error=f"{type(error).__name__}: {error}", wall_s=time.perf_counter() - t0)
+    return row
+
+
 def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: str | None = None) -> dict:
     """One tracker on one clip, scored; ``landmarks``: a MediaPipe landmark file of the
     clip (:func:`mediapipe_landmarks`) whose 2-D landmarks go in as keypoints."""
     import jaxmocap as jm
 
-    seq = jm.load_sequence(clip["path"])
-    T = seq.n_frames if frames is None else min(frames, seq.n_frames)
-    row = dict(tracker=name, clip=clip["name"], split=clip["split"], content=clip["content"], frames=T)
+    seq, T, row = clip_row(name, clip, frames)
     keypoints = None
     if landmarks is not None:
         from jaxmocap.keypoints import from_mediapipe
@@ -163,8 +177,7 @@ def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: st
         tr = e.partial
         row["status"], row["error"] = "failed", str(e)
     except Exception as e:  # the start failed: no face, the calibration, the background
-        row.update(status="start_failed", error=f"{type(e).__name__}: {e}", wall_s=time.perf_counter() - t0)
-        return row
+        return start_failed(row, e, t0)
     row["wall_s"] = time.perf_counter() - t0
     return score_track(row, tr, seq)
 
