@@ -345,6 +345,10 @@ class Session:
                 if self.frontend is None or self.pushed >= self.config.start_search_frames:
                     raise
                 self._start_problem = str(e)
+                if self.frontend.face_source == "silhouette":
+                    # the head guessed from the silhouette was not one (hands above the
+                    # head, a shoulder): search the next frame for the face again
+                    self.frontend.forget_subject()
                 return None
         self.state, est = self.tracker.step(self.state, observation)
         est = est._replace(seconds=time.perf_counter() - t0)

@@ -120,3 +120,57 @@ def test_colour_table_equals_the_gaussians():
         b = skin_and_clothes_from_table(hsv, fg, colour_table(skin, clothes, cfg))
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])
+
+
+@pytest.mark.parametrize("skin_rows", [None, 4])
+def test_silhouette_head_box_is_a_face_sized_square_on_the_head(skin_rows):
+    # the toy person's head (an ellipse 22 px wide, rows 13-41, shoulders from row 48);
+    # with skin_rows, hair above and a dark beard below leave a strip of 4 skin rows:
+    # the box stays a square of the head's width on the head, not a 4-px strip, so that
+    # the clothes sample below it reaches the clothes
+    from jaxmocap.body import BACKGROUND, CLOTHES
+    from jaxmocap.frontend.colour import silhouette_head_box
+    from jaxmocap.frontend.toyscene import toy_person
+
+    cfg = FrontendConfig()
+    colour, cm = toy_person()
+    if skin_rows is not None:
+        colour[:22] = np.where((cm[:22] != BACKGROUND)[..., None], (20, 25, 30), colour[:22])
+        colour[22 + skin_rows:48] = np.where((cm[22 + skin_rows:48] != BACKGROUND)[..., None], (25, 30, 40),
+                                             colour[22 + skin_rows:48])
+    frame = np.clip(colour, 0, 255).astype(np.uint8)
+    box = silhouette_head_box(cm != BACKGROUND, frame, cfg)
+    assert box is not None
+    x, y, w, h = box
+    assert w == h and 18 <= w <= 24, box
+    assert abs(x + w / 2 - 80) <= 2 and 12 <= y and y + h <= 48, box
+    cx, cy, cw, ch = clothes_sample_box(box, cfg)
+    assert (cm[cy:cy + ch, cx:cx + cw] == CLOTHES).mean() > 0.9
+
+
+def test_silhouette_head_box_follows_a_head_leaning_off_the_trunks_axis():
+    # the toy person's head above its chin shifted 14 px sideways: no head pixel lies on
+    # the trunk's axis above row 36; the box is on the head, not on the neck below it
+    from jaxmocap.body import BACKGROUND
+    from jaxmocap.frontend.colour import silhouette_head_box
+    from jaxmocap.frontend.toyscene import toy_person
+
+    colour, cm = toy_person()
+    colour[:36], cm[:36] = np.roll(colour[:36], 14, axis=1), np.roll(cm[:36], 14, axis=1)
+    assert not (cm[:36, 78:83] != BACKGROUND).any()
+    box = silhouette_head_box(cm != BACKGROUND, np.clip(colour, 0, 255).astype(np.uint8), FrontendConfig())
+    assert box is not None
+    x, y, w, h = box
+    assert y <= 16 and 86 <= x + w / 2 <= 98 and w == h and 18 <= w <= 26, box
+
+
+def test_silhouette_head_box_needs_shoulders_below_the_head():
+    # a skin-coloured blob with no wider part below it (a hand, an arm) is no head
+    from jaxmocap.frontend.colour import silhouette_head_box
+    from jaxmocap.frontend.toyscene import SKIN_BGR
+
+    fg = np.zeros((120, 160), bool)
+    fg[20:90, 70:84] = True
+    frame = np.zeros((120, 160, 3), np.uint8)
+    frame[fg] = SKIN_BGR
+    assert silhouette_head_box(fg, frame, FrontendConfig()) is None

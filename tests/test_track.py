@@ -224,6 +224,38 @@ def test_track_calibrates_with_the_configs_calibration_settings(seq, monkeypatch
     assert seen["config"] == wanted
 
 
+@pytest.mark.parametrize("source, searches", [("silhouette", 3), ("detector", 1)])
+def test_a_start_whose_silhouette_head_has_no_head_in_it_searches_the_face_again(seq, monkeypatch, source,
+                                                                                  searches):
+    """Where the calibration finds no head in the segmentation learned from a head the
+    silhouette suggested, the next frame searches for the face again; a detector's face
+    is kept (the next frames may show the head)."""
+    import importlib
+
+    from jaxmocap.calibrate import CalibrationError
+    from jaxmocap.frontend import Frontend
+
+    calib_module = importlib.import_module("jaxmocap.calibrate")
+    (u, v), _ = seq.camera.project_np(seq.joints[0, jm.JOINT_NAMES.index("skullbase")])
+    box = (int(u) - 8, int(v) - 22, 16, 16)
+    searched = []
+
+    def fake_find_face(self, frame, full_resolution=None):
+        searched.append(1)
+        self._search.source = source
+        return box
+
+    def no_head(obs, **kw):
+        raise CalibrationError("no head found in the first frame's segmentation")
+
+    monkeypatch.setattr(Frontend, "find_face", fake_find_face)
+    monkeypatch.setattr(calib_module, "calibrate", no_head)
+    session = Session(camera=seq.camera, background=seq.background, config=FAST)
+    assert [session.push(f) for f in seq.frames[:3]] == [None] * 3
+    assert len(searched) == searches
+    assert "no head found" in session._start_problem
+
+
 def test_a_given_initial_pose_starts_on_the_first_frame_without_a_detected_face(seq, tracked, monkeypatch):
     """The initial pose is the first frame's: where the face detector finds nothing there,
     the posed head's projection stands in for the face box, and tracking starts on frame 0

@@ -72,10 +72,13 @@ def silhouette_head_box(foreground: np.ndarray, frame_bgr: np.ndarray, config: F
     """The face found without the face detector: the skin at the top of the silhouette.
 
     The largest foreground component's vertical axis is the median column of its lower
-    half (the trunk); the head is its run of pixels through that axis from the top down
-    to where the run widens past ``1.8`` times the head's width (the shoulders); the face
-    is the bounding box of the head's pixels that pass the generic skin prior, if they
-    cover a quarter of the head at least.  For an upright subject whose face the Haar
+    half (the trunk); the head is followed from the component's top (the run of pixels
+    nearest that axis) down, row by row through the run overlapping the one above, to
+    the shoulders (where the run widens past ``1.8`` times the widest row above, or
+    past the widest row below a neck); if the head's pixels that pass the generic skin
+    prior cover a quarter of it at least, the face is a square of the head's width (its
+    widest row) centred on that skin, from the skin's top down and above the shoulders,
+    as a face detector frames a face.  For an upright subject whose face the Haar
     cascade misses (turned a little away, dark skin, a small face); None where the top
     of the silhouette is no head (nothing there, hands above the head, no skin)."""
     fg = np.asarray(foreground, bool)
@@ -88,36 +91,59 @@ def silhouette_head_box(foreground: np.ndarray, frame_bgr: np.ndarray, config: F
     if h < 12 or w < 4:
         return None
     ys, xs = np.nonzero(comp[y0 + h // 2:y0 + h])
-    axis = int(np.median(xs)) if len(xs) else x0 + w // 2
+    axis = float(np.median(xs)) if len(xs) else x0 + w / 2
+    # Follow the head down from the top: in the top row the run of pixels nearest the
+    # trunk's axis, then in each row the run that overlaps the previous one most (a
+    # head leaning off the trunk's axis is followed; before 2026-12-24 the run was the
+    # one through the axis, which missed such a head and framed the chest).
     widths, spans = [], []
+    prev = None
     for r in range(y0, y0 + h):
-        row = comp[r]
-        near = np.flatnonzero(row[max(axis - 1, 0):axis + 2])
-        if not near.size:
-            if widths:
-                break  # the run through the axis ended (a gap below the head)
-            continue
-        c = max(axis - 1, 0) + int(near[0])
-        gaps_left, gaps_right = np.flatnonzero(~row[:c + 1]), np.flatnonzero(~row[c:])
-        left = int(gaps_left[-1]) + 1 if gaps_left.size else 0
-        right = c + int(gaps_right[0]) if gaps_right.size else row.size
+        row = np.concatenate([[0], comp[r].astype(np.int8), [0]])
+        edges = np.flatnonzero(np.diff(row))
+        runs = list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+        if prev is None:
+            if not runs:
+                continue
+            left, right = min(runs, key=lambda ab: abs(0.5 * (ab[0] + ab[1]) - axis))
+        else:
+            overlap = [min(b, prev[1]) - max(a, prev[0]) for a, b in runs]
+            if not runs or max(overlap) <= 0:
+                break  # the run ended (a gap below the head)
+            left, right = runs[int(np.argmax(overlap))]
+        prev = (left, right)
         widths.append(right - left)
         spans.append((left, right))
-        head_w = float(np.median(widths[: max(3, len(widths) // 2)]))
-        if len(widths) > 4 and widths[-1] > 1.8 * head_w:  # the shoulders
+        # The shoulders: past 1.8 times the widest row above, or, once a neck (a row
+        # narrower than 0.85 times the widest) was passed, past the widest row (where
+        # the neck widens smoothly into the shoulders).  The widest row, not the median
+        # of the first rows as before 2026-12-24: a head widens from its crown down to
+        # the ears, and the median stopped the run half-way down the head.
+        head_w = float(max(widths[:-1], default=widths[-1]))
+        necked = len(widths) > 2 and min(widths[int(np.argmax(widths[:-1])):-1]) < 0.85 * head_w
+        if len(widths) > 4 and (widths[-1] > 1.8 * head_w or (necked and widths[-1] > head_w)):
             widths.pop(), spans.pop()
             break
+    else:
+        return None  # no shoulders below: the top of the silhouette is no head
     if len(widths) < 4:
         return None
-    top = next(r for r in range(y0, y0 + h) if comp[r, max(axis - 1, 0):axis + 2].any())
+    top = next(r for r in range(y0, y0 + h) if comp[r].any())
     rows = slice(top, top + len(widths))
     cols = slice(min(a for a, _ in spans), max(b for _, b in spans))
     skin = skin_prior_mask(frame_bgr, config)[rows, cols] & comp[rows, cols]
     if skin.sum() < max(8, 0.25 * comp[rows, cols].sum()):
         return None
+    # The box a face detector would give: a square of the head's width centred on the
+    # skin, from the top of the skin down, kept above the shoulders.  The skin alone is
+    # no face box: where hair, a beard or shading hide part of the face, its bounding
+    # box is a strip a few pixels high (10 x 4 px at 160x120 on the development set),
+    # and the clothes sample below it then falls on the neck.
     sy, sx = np.nonzero(skin)
-    bx, by = cols.start + int(sx.min()), rows.start + int(sy.min())
-    return (bx, by, int(sx.max() - sx.min()) + 1, int(sy.max() - sy.min()) + 1)
+    side = max(4, int(max(widths)))
+    cx = cols.start + 0.5 * (int(sx.min()) + int(sx.max()) + 1)
+    by = min(rows.start + int(sy.min()), max(top, rows.stop - side))
+    return (int(round(cx - side / 2)), by, side, min(side, fg.shape[0] - by))
 
 
 def clip_box(box: Box, shape: tuple[int, int]) -> Box:

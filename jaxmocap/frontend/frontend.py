@@ -374,6 +374,14 @@ class Frontend:
             raise FrontendError(f"face_box {face_box} is empty or outside the {shape[1]}x{shape[0]} frame")
         return (x, y, w, h)
 
+    def forget_subject(self) -> "Frontend":
+        """Forget the learned subject (its colour models and head), keeping the
+        background model and the face search's count: the next frames search for the
+        face again (:meth:`find_face`, then :meth:`learn_subject`)."""
+        self._learned = None
+        self._head = None
+        return self
+
     # ------------------------------------------------------------------ per frame
     @property
     def ready(self) -> bool:
