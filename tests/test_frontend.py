@@ -273,6 +273,30 @@ def test_detection_that_is_not_skin_coloured_is_skipped(scene, monkeypatch):
     monkeypatch.setattr(fe_module, "detect_faces", lambda frame, cfg: [shirt])
     with pytest.raises(NoFaceFoundError, match="not skin-coloured"):
         Frontend().learn(bg, frames[0])
-    # with the prior switched off the shirt is taken for a face (and the model is wrong)
-    fe = Frontend(FrontendConfig(face_min_skin_fraction=0.0, check_background=False))
+    # with the prior (and the check that a face is at the body's top) switched off the
+    # shirt is taken for a face (and the model is wrong)
+    fe = Frontend(FrontendConfig(face_min_skin_fraction=0.0, face_max_fill_above=1.0, check_background=False))
     assert fe.learn(bg, frames[0]).learned.face_box == shirt
+
+
+def test_a_skin_coloured_detection_inside_the_body_is_skipped(scene, monkeypatch):
+    # a box on the toy person's hanging arm (bare skin, on the foreground, the arm going
+    # on above it) is no face: a face is at the top of the person
+    from jaxmocap.frontend.frontend import fill_above
+
+    bg, frames, maps = scene
+    arm = (42, 78, 10, 10)
+    assert (maps[0][arm[1]:arm[1] + arm[3], arm[0]:arm[0] + arm[2]] == ARMS).mean() > 0.3
+    fg = maps[0] != 0
+    assert fill_above(arm, fg) > 0.5 >= fill_above(toy_face_box(), fg)
+    assert fill_above((10, 0, 5, 5), fg) == 0.0  # at the frame's top: nothing above
+    monkeypatch.setattr(fe_module, "detect_faces", lambda frame, cfg: [arm, toy_face_box()])
+    assert Frontend().learn(bg, frames[0]).learned.face_box == toy_face_box()
+    monkeypatch.setattr(fe_module, "detect_faces", lambda frame, cfg: [arm] if not np.array_equal(frame, bg[6]) else [])
+    with pytest.raises(NoFaceFoundError, match="inside the body"):
+        Frontend().learn(bg, frames[0])
+    # with the check switched off the arm is taken for a face
+    fe = Frontend(FrontendConfig(face_max_fill_above=1.0))
+    assert fe.learn(bg, frames[0]).learned.face_box == arm
+    with pytest.raises(ValueError, match="face_max_fill_above"):
+        FrontendConfig(face_max_fill_above=1.5)

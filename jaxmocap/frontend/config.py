@@ -134,8 +134,14 @@ class FrontendConfig:
       Vezhnevets et al. 2003: hue in the wrap-around interval ``skin_prior_hue`` =
       330..50 degrees, saturation in ``skin_prior_saturation``, value at least
       ``skin_prior_min_value``; with 3 neighbours the cascade also fires on shirts and
-      wooden furniture); 0 switches the prior off.  After ``silhouette_face_after``
-      frames searched without a detection (1 s at 25 fps), the skin at the top of the
+      wooden furniture); 0 switches the prior off.  A face is at the top of the
+      person: a detection with more than ``face_max_fill_above`` of the band two box
+      heights above it on the foreground is inside the body (a bare arm, the chest) and
+      dropped; 1 switches the check off.  Chosen on the development set's validation
+      clips: the accepted detections on the head had at most 0.21 of that band on the
+      foreground, those off it 0.77 (on test: up to 0.66 on the head; 0.62-1.0 for three
+      clips' first detections, which were off the head, two of them their start).
+      After ``silhouette_face_after`` frames searched without a detection (1 s at 25 fps), the skin at the top of the
       silhouette is taken for the face where the cascade finds none (the cascade
       missed the avatar's face in the first 75 frames of 16 of the development set's 36
       clips: a face turned a little away, dark skin, a small face).
@@ -201,6 +207,7 @@ class FrontendConfig:
     face_scale_factor: float = 1.1
     face_min_neighbors: int = 3
     face_min_skin_fraction: float = 0.3
+    face_max_fill_above: float = 0.5
     silhouette_face_after: int = 25
     skin_prior_hue: tuple[int, int] = (165, 25)
     skin_prior_saturation: tuple[int, int] = (25, 230)
@@ -248,6 +255,8 @@ class FrontendConfig:
                              f"{self.silhouette_face_after!r}")
         if not 0 <= self.face_min_skin_fraction <= 1 or not 0 <= self.min_face_foreground <= 1:
             raise ValueError("face_min_skin_fraction and min_face_foreground are fractions in [0, 1]")
+        if not 0 <= self.face_max_fill_above <= 1:
+            raise ValueError(f"face_max_fill_above is a fraction in [0, 1] (1: no check), got {self.face_max_fill_above!r}")
         for name in ("background_threshold", "skin_threshold", "clothes_threshold"):
             v = getattr(self, name)
             if not 0 < v < 1:

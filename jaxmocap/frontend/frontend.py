@@ -124,6 +124,20 @@ class _FaceSearch:
     in_background: list = dataclasses.field(default_factory=list)
     source: str | None = None
     not_skin: list = dataclasses.field(default_factory=list)
+    inside_body: list = dataclasses.field(default_factory=list)
+
+
+def fill_above(box: Box, foreground: np.ndarray) -> float:
+    """The foreground share of the band two box heights tall above ``box`` (its columns;
+    0 where the box is at the frame's top).  A face is at the top of the person, with
+    hair and background above it; a detection on an arm or the chest has the body above
+    it."""
+    x, y, w, h = (int(v) for v in box)
+    H, W = foreground.shape
+    y0, x0, x1 = max(0, y - 2 * h), max(0, x), min(W, x + w)
+    if y0 >= min(y, H) or x0 >= x1:
+        return 0.0
+    return float(np.asarray(foreground[y0:min(y, H), x0:x1], bool).mean())
 
 
 def _scaled_boxes(boxes, big: np.ndarray, small: np.ndarray) -> list[Box]:
@@ -251,7 +265,8 @@ class Frontend:
         return self._search.source if self._learned is not None else None
 
     def _detected_face(self, fr, faces, foreground) -> Box | None:
-        """The largest detection on the foreground that is skin-coloured, or None."""
+        """The largest detection on the foreground that is skin-coloured and at the top
+        of the foreground (not inside the body: :func:`fill_above`), or None."""
         cfg = self.config
         B = self._bg
         for box in faces:
@@ -260,6 +275,8 @@ class Frontend:
                 self._search.in_background += [(box, b) for b in B.faces if _iou(box, b) > 0.5]
             elif skin_prior_fraction(fr, skin_sample_box(box, cfg), cfg) < cfg.face_min_skin_fraction:
                 self._search.not_skin.append(box)
+            elif fill_above(box, foreground) > cfg.face_max_fill_above:
+                self._search.inside_body.append(box)
             else:
                 return box
         return None
@@ -279,6 +296,9 @@ class Frontend:
                  "a person standing still in the 'empty' background frames)" if S.rejected else "")
         if S.not_skin:
             extra += f" ({len(S.not_skin)} detection(s) on the foreground were not skin-coloured, e.g. {S.not_skin[0]})"
+        if S.inside_body:
+            extra += (f" ({len(S.inside_body)} skin-coloured detection(s) lay inside the body, not at its top, e.g. "
+                      f"{S.inside_body[0]}: an arm or a hand)")
         return NoFaceFoundError(f"no face found by the Haar face detector in {searched}{extra}; the subject should "
                                 f"face the camera in one of them; {what_to_do}")
 
