@@ -50,6 +50,8 @@ class TrackerConfig:
     the settings of ``calibration`` (:class:`~jaxmocap.calibrate.CalibrationConfig`).
     ``frontend``: the image front end's settings; ``render``: how poses are rendered
     and scored; ``mistrack``: when a frame counts as mistracked in the errors.
+    ``output_smoothing``: the pose reported for each frame is the exponential smoothing
+    of the tracker's estimates (see the field).
     """
 
     registration: RegistrationConfig = dataclasses.field(default_factory=RegistrationConfig)
@@ -65,7 +67,21 @@ class TrackerConfig:
     start_search_frames: int = 75
     render: RenderConfig = dataclasses.field(default_factory=RenderConfig)
     mistrack: MistrackCriteria = dataclasses.field(default_factory=MistrackCriteria)
+    #: causal smoothing of the reported pose (an extension, for live avatars): each
+    #: frame's output angles and translation are ``(1 - s) x`` the tracker's estimate
+    #: ``+ s x`` the previous frame's output, the joints by forward kinematics (the
+    #: residuals stay the estimate's); the tracker itself goes on from its own estimates,
+    #: so tracking is unchanged.  0 = the estimates as they are.  At 25 fps, 0.5 is a
+    #: first-order low-pass of about 4 Hz.  Chosen on the development set's validation
+    #: clips, the smallest of those tried that keeps the arms' jitter within 1.5 times the
+    #: truth's (experiments/README.md, "Output smoothing")
+    output_smoothing: float = 0.5
     progress: bool = True
+
+    def __post_init__(self):
+        s = self.output_smoothing
+        if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0.0 <= s < 1.0:
+            raise ValueError(f"TrackerConfig.output_smoothing must be a number in [0, 1) (0: no smoothing), got {s!r}")
 
     def resolved_registration(self) -> RegistrationConfig:
         """The registration settings with ``time_budget_ms`` turned into iteration counts
@@ -351,10 +367,24 @@ class Session:
                     self.frontend.forget_subject()
                 return None
         self.state, est = self.tracker.step(self.state, observation)
-        est = est._replace(seconds=time.perf_counter() - t0)
+        est = self._smoothed(est)._replace(seconds=time.perf_counter() - t0)
         self.estimates.append(est)
         self.frame_index.append(self.pushed - 1)
         return est
+
+    def _smoothed(self, est: FrameEstimate) -> FrameEstimate:
+        """The reported estimate: ``config.output_smoothing`` of the previous output
+        mixed into this one (angles, translation; the joints by forward kinematics)."""
+        s = self.config.output_smoothing
+        if not s or not self.estimates:
+            return est
+        from .trackers.base import frame_estimate
+
+        prev = self.estimates[-1]
+        a = (1.0 - s) * np.asarray(est.angles) + s * np.asarray(prev.angles)
+        t = (1.0 - s) * np.asarray(est.translation) + s * np.asarray(prev.translation)
+        out = frame_estimate(self.model.key, a, t, self.state.shape, est.region_residual, est.edge_residual)
+        return out._replace(joints_cov_mm2=est.joints_cov_mm2)
 
     @property
     def shape(self) -> np.ndarray | None:

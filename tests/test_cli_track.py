@@ -301,11 +301,12 @@ def test_eval_tracks_the_sequence_without_a_track(seq_path, run):
 def test_eval_passes_every_tracker_option_on(seq_path, tmp_path, fake_tracker):
     fake = fake_tracker()
     rc, _, err = main(["eval", seq_path, "--max-frames", "2", "--no-progress", "--out", tmp_path / "o",
-                       "--first-pose", "cactus", "--region-iters", "7", "--working-size", "80x60"])
+                       "--first-pose", "cactus", "--region-iters", "7", "--working-size", "80x60",
+                       "--output-smoothing", "0"])
     assert rc == 0, err
     cfg = fake.configs[0]
     assert cfg.calibration.start_pose == "cactus" and cfg.registration.region_iters == 7
-    assert cfg.working_size == (80, 60)
+    assert cfg.working_size == (80, 60) and cfg.output_smoothing == 0.0
     assert json.loads((tmp_path / "o" / "track.json").read_text())["n_frames"] == 2
 
 

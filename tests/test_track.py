@@ -16,13 +16,14 @@ PF = dataclasses.replace(FAST, particle_filter=ParticleFilterConfig(n_particles=
 #: the front end the golden tracks were recorded with (before FrontendConfig.new_edge_gradient
 #: and luminance_threshold)
 THESIS_FRONTEND = jm.FrontendConfig(new_edge_gradient=0.0, luminance_threshold=0.0)
-#: and the registration (before RegistrationConfig.pose_prior_weight)
-GOLDEN_FAST = dataclasses.replace(FAST, frontend=THESIS_FRONTEND, registration=dataclasses.replace(
+#: and the registration (before RegistrationConfig.pose_prior_weight), its estimates as
+#: they are (before TrackerConfig.output_smoothing)
+GOLDEN_FAST = dataclasses.replace(FAST, frontend=THESIS_FRONTEND, output_smoothing=0.0, registration=dataclasses.replace(
     FAST.registration, pose_prior_weight=0.0))
 #: and the filter (before the ablation's defaults: partitioned sampling on, no moves, no prior)
 GOLDEN_FILTER = ParticleFilterConfig.thesis(n_particles=48)
 GOLDEN_PF = dataclasses.replace(PF, particle_filter=GOLDEN_FILTER, frontend=THESIS_FRONTEND,
-                                registration=GOLDEN_FAST.registration)
+                                registration=GOLDEN_FAST.registration, output_smoothing=0.0)
 GOLDEN = Path(__file__).parent / "data" / "golden_tracks.npz"
 
 
@@ -273,3 +274,25 @@ def test_a_given_initial_pose_starts_on_the_first_frame_without_a_detected_face(
     # without a pose the search goes on
     session = Session(camera=seq.camera, background=seq.background, config=GOLDEN_FAST)
     assert session.push(seq.frames[0]) is None
+
+
+def test_output_smoothing_reports_the_smoothed_estimates_and_tracks_as_before(seq, tracked):
+    # the tracker goes on from its own estimates: the smoothed track is the exponential
+    # smoothing of the unsmoothed one, frame by frame, its joints by forward kinematics
+    s = 0.5
+    smooth = track(seq.frames, camera=seq.camera, background=seq.background,
+                   config=dataclasses.replace(GOLDEN_FAST, output_smoothing=s),
+                   initial_pose=(seq.angles[0], seq.translation[0]))
+    expect = tracked.angles.copy()
+    for k in range(1, len(expect)):
+        expect[k] = (1 - s) * tracked.angles[k] + s * expect[k - 1]
+    np.testing.assert_allclose(smooth.angles, expect, atol=1e-9)
+    np.testing.assert_array_equal(smooth.region_residual, tracked.region_residual)
+    fk = np.stack([np.asarray(jm.joints_cam_mm(a.astype(np.float32), t.astype(np.float32), smooth.shape.astype(np.float32)))
+                   for a, t in zip(smooth.angles, smooth.translation)])
+    np.testing.assert_allclose(smooth.joints, fk, atol=1e-3)
+    jitter = lambda j: np.linalg.norm(np.diff(j, 2, axis=0), axis=-1).mean()  # noqa: E731
+    assert jitter(smooth.joints) < 0.8 * jitter(tracked.joints)
+    for bad in (-0.1, 1.0, True, "0.5"):
+        with pytest.raises(ValueError, match="output_smoothing"):
+            TrackerConfig(output_smoothing=bad)

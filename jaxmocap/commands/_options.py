@@ -84,6 +84,16 @@ def _positive_float(name):
     return f
 
 
+def _smoothing(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--output-smoothing must be a number, got {text!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"--output-smoothing must be in [0, 1) (0: no smoothing), got {text!r}")
+    return v
+
+
 # ---------------------------------------------------------------------------
 # Tracker configuration
 # ---------------------------------------------------------------------------
@@ -110,6 +120,9 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--time-budget-ms", type=_positive_float("--time-budget-ms"), default=None, metavar="MS",
                    help="choose the region/edge iteration counts for this per-frame time budget from the "
                    "iteration-allocation curve (instead of --region-iters/--edge-iters)")
+    g.add_argument("--output-smoothing", type=_smoothing, default=None, metavar="S",
+                   help="causal smoothing of the reported pose: each frame's output is (1 - S) x the estimate + S x "
+                   "the previous output (default 0.5; 0 = the estimates as they are; tracking is unchanged)")
     g.add_argument("--first-pose", choices=("hanging",) + tuple(START_POSES), default=None,
                    help="the pose the subject takes in the first frame, where the calibration's pose search starts: "
                    "hanging (default: arms down, as the gestures start) or cactus (upper arms sideways, forearms up: "
@@ -190,6 +203,8 @@ def tracker_config(args) -> TrackerConfig:
         top["calibration"] = dataclasses.replace(cfg.calibration, start_pose=args.first_pose)
     if args.working_size is not None:
         top["working_size"] = parse_size(args.working_size)
+    if args.output_smoothing is not None:
+        top["output_smoothing"] = args.output_smoothing
     if args.time_budget_ms is not None:
         if args.region_iters is not None or args.edge_iters is not None:
             raise ValueError("give either --time-budget-ms or --region-iters/--edge-iters, not both")
