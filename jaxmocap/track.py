@@ -33,6 +33,7 @@ from .observation import Observation
 from .register import RegistrationConfig
 from .render.config import RenderConfig
 from .trackers import FrameEstimate, make_tracker
+from .trackers.base import frame_estimate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -378,8 +379,6 @@ class Session:
         s = self.config.output_smoothing
         if not s or not self.estimates:
             return est
-        from .trackers.base import frame_estimate
-
         prev = self.estimates[-1]
         a = (1.0 - s) * np.asarray(est.angles) + s * np.asarray(prev.angles)
         t = (1.0 - s) * np.asarray(est.translation) + s * np.asarray(prev.translation)

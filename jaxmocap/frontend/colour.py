@@ -102,9 +102,7 @@ def silhouette_head_box(foreground: np.ndarray, frame_bgr: np.ndarray, config: F
         row = np.concatenate([[0], comp[r].astype(np.int8), [0]])
         edges = np.flatnonzero(np.diff(row))
         runs = list(zip(edges[::2].tolist(), edges[1::2].tolist()))
-        if prev is None:
-            if not runs:
-                continue
+        if prev is None:  # row y0, the component's top: it has pixels
             left, right = min(runs, key=lambda ab: abs(0.5 * (ab[0] + ab[1]) - axis))
         else:
             overlap = [min(b, prev[1]) - max(a, prev[0]) for a, b in runs]
@@ -128,7 +126,7 @@ def silhouette_head_box(foreground: np.ndarray, frame_bgr: np.ndarray, config: F
         return None  # no shoulders below: the top of the silhouette is no head
     if len(widths) < 4:
         return None
-    top = next(r for r in range(y0, y0 + h) if comp[r].any())
+    top = y0  # the run starts at the component's top row
     rows = slice(top, top + len(widths))
     cols = slice(min(a for a, _ in spans), max(b for _, b in spans))
     skin = skin_prior_mask(frame_bgr, config)[rows, cols] & comp[rows, cols]
