@@ -27,6 +27,15 @@ midpoints aligned; MediaPipe gives no camera-frame position, so no absolute erro
 as keypoints (:mod:`jaxmocap.keypoints`, the term measured with and without): each
 tracker ``NAME`` runs as ``NAME+mp``; the landmarks are computed once per clip and kept
 under ``OUT/mediapipe/CLIP.npz`` (the peer's scores read the same files).
+
+``--oracle observation,keypoints,pose,shape`` (any of them) hands the trackers parts of
+the truth, to measure where the error comes from: ``observation``, the true class maps
+at the working size as the observation (bypassing the front end; edges at the class
+boundaries); ``keypoints``, the true joints' projections as 2-D keypoints (confidence
+1); ``pose``, the true first pose in place of the calibrated one; ``shape``, the
+avatar's own bone lengths and limb radii as the model's shape scales
+(``calibration.subject_shape``; the calibration then finds only the depth and the pose).
+Each tracker ``NAME`` then runs as ``NAME+oracle-...``.
 """
 
 from __future__ import annotations
@@ -97,7 +106,8 @@ def clips(args) -> list[dict]:
         for e in manifest["clips"]:
             if args.split in ("all", e["split"]):
                 out.append(dict(name=e["name"], path=str(Path(args.devset) / "clips" / f"{e['name']}.npz"),
-                                split=e["split"], content=e["content"], set="devset"))
+                                split=e["split"], content=e["content"], set="devset",
+                                subject_scales=e["subject"]["scales"]))
         if args.clips:
             out = out[: args.clips]
     if args.greta:
@@ -156,9 +166,54 @@ def start_failed(row: dict, error: Exception, t0: float) -> dict:
     return row
 
 
-def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: str | None = None) -> dict:
+ORACLES = ("observation", "keypoints", "pose", "shape")
+
+
+def true_keypoints(seq, T: int) -> np.ndarray:
+    """(T, K, 3) the true joints' projections at the frames' size, confidence 1."""
+    from jaxmocap.keypoints import KEYPOINT_JOINTS
+
+    rows = [list(seq.joint_names).index(j) for j in KEYPOINT_JOINTS]
+    uv, _ = seq.camera.project_np(seq.joints[:T, rows])
+    return np.concatenate([uv, np.ones((T, len(rows), 1))], -1).astype(np.float32)
+
+
+def true_shape(clip: dict) -> np.ndarray:
+    """The model's (8, 3) shape scales nearest the clip's avatar (its scale factors)."""
+    from calibration import subject_shape
+
+    from jaxmocap.synth import AvatarSubject
+
+    return subject_shape(AvatarSubject(**clip.get("subject_scales", {})))
+
+
+def true_observations(seq, T: int, config, keypoints: np.ndarray | None = None) -> list:
+    """The true class maps of the first ``T`` frames as observations at the working size
+    (nearest-neighbour resized; ``keypoints`` at the frames' size moved with them)."""
+    import cv2
+
+    from jaxmocap.keypoints import scale_keypoints
+    from jaxmocap.observation import observation_from_class_map
+    from jaxmocap.track import working_camera
+
+    if seq.class_maps is None:
+        raise ValueError(f"{seq.meta.get('name', 'this clip')} has no class maps: --oracle observation needs them")
+    wc = working_camera(seq.camera, config.working_size)
+    out = []
+    for t in range(T):
+        c = cv2.resize(np.asarray(seq.class_maps[t], np.uint8), wc.size, interpolation=cv2.INTER_NEAREST)
+        o = observation_from_class_map(c)
+        if keypoints is not None:
+            o = o.with_keypoints(scale_keypoints(keypoints[t], seq.camera.size, wc.size))
+        out.append(o)
+    return out
+
+
+def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: str | None = None,
+                oracle: tuple = ()) -> dict:
     """One tracker on one clip, scored; ``landmarks``: a MediaPipe landmark file of the
-    clip (:func:`mediapipe_landmarks`) whose 2-D landmarks go in as keypoints."""
+    clip (:func:`mediapipe_landmarks`) whose 2-D landmarks go in as keypoints;
+    ``oracle``: the parts of the truth handed to the tracker (:data:`ORACLES`)."""
     import jaxmocap as jm
 
     seq, T, row = clip_row(name, clip, frames)
@@ -168,10 +223,17 @@ def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: st
 
         lm = np.load(landmarks)
         keypoints = from_mediapipe(lm["image"][:T], lm["visibility"][:T], lm["detected"][:T])
+    if "keypoints" in oracle:
+        keypoints = true_keypoints(seq, T)
+    observations = None
+    if "observation" in oracle:
+        observations, keypoints = true_observations(seq, T, config, keypoints), None
+    initial_pose = (seq.angles[0], seq.translation[0]) if "pose" in oracle else None
+    shape = true_shape(clip) if "shape" in oracle else None
     t0 = time.perf_counter()
     try:
         tr = jm.track(seq.frames[:T], camera=seq.camera, background=seq.background, config=config,
-                      keypoints=keypoints)
+                      keypoints=keypoints, observations=observations, initial_pose=initial_pose, shape=shape)
         row["status"] = "complete"
     except jm.TrackingError as e:
         tr = e.partial
@@ -200,12 +262,13 @@ def score_track(row: dict, tr, seq) -> dict:
     return row
 
 
-def tracker_job(tracker: str, config: dict, clip: dict, frames: int | None = None, landmarks: str | None = None) -> dict:
+def tracker_job(tracker: str, config: dict, clip: dict, frames: int | None = None, landmarks: str | None = None,
+                oracle: tuple = ()) -> dict:
     """A study job: :func:`run_tracker` with the config as JSON (``serialize.to_json``)."""
     import jaxmocap as jm
     from jaxmocap.serialize import from_json
 
-    return run_tracker(tracker, from_json(jm.TrackerConfig, config), clip, frames, landmarks)
+    return run_tracker(tracker, from_json(jm.TrackerConfig, config), clip, frames, landmarks, tuple(oracle))
 
 
 def start_job(config: dict, clip: dict) -> dict:
@@ -221,17 +284,18 @@ def start_job(config: dict, clip: dict) -> dict:
 
 
 def tracker_jobs(configs: dict, todo: list[dict], frames: int | None, prefix: str = "",
-                 landmarks: dict | None = None) -> list:
+                 landmarks: dict | None = None, oracle: tuple = ()) -> list:
     """One job per (tracker, clip): its result under ``runs/PREFIX/TRACKER/CLIP.json``;
     with ``landmarks`` (clip name -> MediaPipe landmark file) the trackers run as
-    ``TRACKER+mp`` with them as keypoints."""
+    ``TRACKER+mp`` with them as keypoints, with ``oracle`` as ``TRACKER+oracle-...``."""
     from jaxmocap.serialize import to_json
     from jaxmocap.studies import Job
 
-    suffix = "" if landmarks is None else "+mp"
+    suffix = ("" if landmarks is None else "+mp") + (("+oracle-" + "-".join(oracle)) if oracle else "")
     return [Job(f"{prefix}{t}{suffix}/{clip['name']}", "accuracy:tracker_job",
                 dict(tracker=t + suffix, config=to_json(cfg), clip=clip, frames=frames,
-                     landmarks=None if landmarks is None else landmarks[clip["name"]]), path=(str(HERE),))
+                     landmarks=None if landmarks is None else landmarks[clip["name"]], oracle=list(oracle)),
+                path=(str(HERE),))
             for t, cfg in configs.items() for clip in todo]
 
 
@@ -314,8 +378,9 @@ def table(results: list[dict]) -> tuple[str, dict]:
     trackers = sorted({r["tracker"] for r in results}, key=lambda t: ("registration", "particle", "mediapipe").index(t)
                       if t in ("registration", "particle", "mediapipe") else 9)
     overall = {}
-    lines = ["| set | tracker | clips | start failures | root-relative (mm) | absolute (mm) | 2-D (px) | mistracked | "
-             "jitter / truth's (mm/frame^2) | fps |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| set | tracker | clips | start failures | root-relative (mm) | its depth part (mm) | absolute (mm) | "
+             "2-D (px) | mistracked | jitter / truth's (mm/frame^2) | arm bones' length off | fps |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for group in ("test", "validation", "greta"):
         for t in trackers:
             rows = [r for r in results if r["tracker"] == t and r["split"] == group]
@@ -326,10 +391,14 @@ def table(results: list[dict]) -> tuple[str, dict]:
             s["start_failures"] = len(rows) - len(ok)
             s["fps"] = float(np.median([r["fps"] for r in ok.values()])) if ok else None
             overall[f"{group}/{t}"] = s
+            bones = "-" if s.get("bone_length_error") is None else f"{100 * s['bone_length_error']:.1f}%"
             lines.append(f"| {group} | {t} | {len(rows)} | {s['start_failures']} | {_fmt(s.get('root_relative_mm'))} | "
-                         f"{_fmt(s.get('absolute_mm'))} | {_fmt(s.get('image_px'), 2)} | "
+                         f"{_fmt(s.get('root_relative_depth_mm'))} | {_fmt(s.get('absolute_mm'))} | "
+                         f"{_fmt(s.get('image_px'), 2)} | "
                          f"{100 * s.get('mistracked_fraction', 0):.1f}% | {_fmt(s.get('jitter_mm'), 2)} / "
-                         f"{_fmt(s.get('true_jitter_mm'), 2)} | {_fmt(s['fps'])} |")
+                         f"{_fmt(s.get('true_jitter_mm'), 2)} | "
+                         f"{bones} | "
+                         f"{_fmt(s['fps'])} |")
     lines += ["", "| clip | split | tracker | start | root-relative (mm) | absolute (mm) | 2-D (px) | mistracked | "
               "jitter / truth's | bone std (mm) | fps |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(results, key=lambda r: (r["split"], r["clip"], trackers.index(r["tracker"]))):
@@ -394,6 +463,9 @@ def main(argv=None) -> int:
     ap.add_argument("--peer-venv", default=os.path.expanduser("~/.cache/jaxmocap/mediapipe-0.10.21"))
     ap.add_argument("--keypoints", default=None, choices=(None, "mediapipe"),
                     help="run the trackers with MediaPipe's 2-D landmarks as keypoints (as TRACKER+mp)")
+    ap.add_argument("--oracle", default="", metavar="observation,keypoints,pose,shape",
+                    help="hand the trackers parts of the truth (where the error comes from): the true class maps as "
+                    "the observation, the true joints' projections as keypoints, the true first pose, the avatar's shape")
     ap.add_argument("--frames", type=int, default=None, help="at most N frames per clip")
     ap.add_argument("--out", default="results/accuracy")
     ap.add_argument("--start-only", action="store_true",
@@ -416,6 +488,13 @@ def main(argv=None) -> int:
         failed = [r["clip"] for r in rows if r["status"] != "started"]
         print(f"{len(rows) - len(failed)} of {len(rows)} clips started; failed: {', '.join(failed) or 'none'}")
         return 0
+    oracle = tuple(o for o in ORACLES if o in args.oracle.split(","))
+    unknown = set(filter(None, args.oracle.split(","))) - set(ORACLES)
+    if unknown:
+        raise SystemExit(f"--oracle: unknown {', '.join(sorted(unknown))}; choose from {', '.join(ORACLES)}")
+    if oracle and args.keypoints:
+        raise SystemExit("--oracle and --keypoints: choose one source of keypoints (--oracle keypoints or "
+                         "--keypoints mediapipe), and leave --keypoints out with --oracle observation")
     wanted = [t for t in args.trackers.split(",") if t]
     for t in wanted:
         if t not in configs:
@@ -432,7 +511,7 @@ def main(argv=None) -> int:
             if missing:
                 raise SystemExit(f"MediaPipe failed on {', '.join(missing)} (see {out / 'runs' / 'landmarks'}); "
                                  "rerun to try again")
-    jobs = tracker_jobs({t: configs[t] for t in wanted}, todo, args.frames, landmarks=landmarks)
+    jobs = tracker_jobs({t: configs[t] for t in wanted}, todo, args.frames, landmarks=landmarks, oracle=oracle)
     if args.peer == "mediapipe":
         jobs += [studies.Job(f"mediapipe/{clip['name']}", "accuracy:mediapipe_job",
                              dict(venv=str(venv), clip=clip, frames=args.frames, out=str(out)), path=(str(HERE),))

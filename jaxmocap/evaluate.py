@@ -153,6 +153,12 @@ class MotionErrors:
       root-relative elbow and wrist positions (mm per frame squared), estimated and true.
     * ``bone_std_mm``: the standard deviation over frames of each arm bone's length in the
       estimate (0 for a rigid skeleton), ``per_joint_root_relative_mm`` per joint.
+    * ``bone_length_ratio``: each arm bone's mean length in the estimate over the truth's
+      (1 for the right length); ``summary_dict``'s ``bone_length_error`` is the mean of
+      |ratio - 1| over the four bones.
+    * ``root_relative_depth_mm`` (T,): the part of the root-relative error along the
+      camera's depth axis, the mean over elbows and wrists of |dz| (what a monocular view
+      sees least; the image-plane part is the rest).
     """
 
     root_relative_mm: np.ndarray
@@ -164,6 +170,8 @@ class MotionErrors:
     true_jitter_mm: float
     bone_std_mm: dict
     mistrack_mm: float = MISTRACK_ROOT_RELATIVE_MM
+    root_relative_depth_mm: np.ndarray | None = None
+    bone_length_ratio: dict | None = None
 
     @property
     def n_frames(self) -> int:
@@ -174,12 +182,16 @@ class MotionErrors:
             return None if x is None else float(np.mean(x))
 
         return dict(
-            frames=self.n_frames, root_relative_mm=mean(self.root_relative_mm), absolute_mm=mean(self.absolute_mm),
+            frames=self.n_frames, root_relative_mm=mean(self.root_relative_mm),
+            root_relative_depth_mm=mean(self.root_relative_depth_mm), absolute_mm=mean(self.absolute_mm),
             image_px=mean(self.image_px), mistracked_frames=int(self.mistracked.sum()),
             mistracked_fraction=float(self.mistracked.mean()) if self.n_frames else 0.0,
             jitter_mm=self.jitter_mm, true_jitter_mm=self.true_jitter_mm,
             jitter_ratio=self.jitter_mm / self.true_jitter_mm if self.true_jitter_mm > 0 else None,
             per_joint_root_relative_mm=dict(self.per_joint_root_relative_mm), bone_std_mm=dict(self.bone_std_mm),
+            bone_length_ratio=None if self.bone_length_ratio is None else dict(self.bone_length_ratio),
+            bone_length_error=None if self.bone_length_ratio is None else
+            float(np.mean([abs(r - 1.0) for r in self.bone_length_ratio.values()])),
         )
 
 
@@ -216,6 +228,7 @@ def motion_errors(joints_est_mm, joints_true_mm, *, est_names=JOINT_NAMES, true_
     rel_e = est[:, 2:] - est[:, :2].mean(1, keepdims=True)
     rel_t = true[:, 2:] - true[:, :2].mean(1, keepdims=True)
     d_rel = np.linalg.norm(rel_e - rel_t, axis=-1)  # (T, 4)
+    d_depth = np.abs(rel_e[..., 2] - rel_t[..., 2]).mean(-1)  # (T,) along the camera's z
     d_abs = np.linalg.norm(est[:, 2:] - true[:, 2:], axis=-1).mean(-1) if absolute else None
     image = None
     if camera is not None:
@@ -223,15 +236,18 @@ def motion_errors(joints_est_mm, joints_true_mm, *, est_names=JOINT_NAMES, true_
         uv_e = camera.project_np(est[:, 2:])[0] if est_uv_px is None and absolute else est_uv_px
         if uv_e is not None:
             image = np.linalg.norm(np.asarray(uv_e, np.float64) - uv_t, axis=-1).mean(-1)
-    bones = {}
+    bones, ratios = {}, {}
     for a, b in ARM_BONES:
         e = _named(joints_est_mm, est_names, (a, b))
-        bones[f"{a}-{b}"] = float(np.linalg.norm(e[:, 1] - e[:, 0], axis=-1).std())
+        t = _named(joints_true_mm, true_names, (a, b))
+        length = np.linalg.norm(e[:, 1] - e[:, 0], axis=-1)
+        bones[f"{a}-{b}"] = float(length.std())
+        ratios[f"{a}-{b}"] = float(length.mean() / np.linalg.norm(t[:, 1] - t[:, 0], axis=-1).mean())
     return MotionErrors(
         root_relative_mm=d_rel.mean(-1), absolute_mm=d_abs, image_px=image,
         per_joint_root_relative_mm={j: float(d_rel[:, k].mean()) for k, j in enumerate(EVAL_JOINTS)},
         mistracked=(d_rel > mistrack_mm).any(-1), jitter_mm=_jitter(rel_e), true_jitter_mm=_jitter(rel_t),
-        bone_std_mm=bones, mistrack_mm=float(mistrack_mm))
+        bone_std_mm=bones, mistrack_mm=float(mistrack_mm), root_relative_depth_mm=d_depth, bone_length_ratio=ratios)
 
 
 def summarise_clips(per_clip: dict[str, dict]) -> dict:
@@ -249,6 +265,7 @@ def summarise_clips(per_clip: dict[str, dict]) -> dict:
     frames = sum(r["frames"] for r in rows)
     jit, true_jit = mean_of("jitter_mm"), mean_of("true_jitter_mm")
     return dict(clips=len(rows), frames=frames, root_relative_mm=mean_of("root_relative_mm"),
+                root_relative_depth_mm=mean_of("root_relative_depth_mm"), bone_length_error=mean_of("bone_length_error"),
                 absolute_mm=mean_of("absolute_mm"), image_px=mean_of("image_px"),
                 mistracked_frames=int(sum(r["mistracked_frames"] for r in rows)),
                 mistracked_fraction=float(sum(r["mistracked_frames"] for r in rows) / max(frames, 1)),

@@ -94,7 +94,20 @@ def test_mistracked_frames_and_per_joint_errors():
     assert e.per_joint_root_relative_mm["r_wrist"] == pytest.approx(200.0 * 5 / 50)
     assert e.per_joint_root_relative_mm["l_elbow"] == 0.0
     np.testing.assert_allclose(e.root_relative_mm[10:15], 50.0)  # a quarter of the four joints' mean
+    # that error is along the camera's depth: all of it in the depth part, nothing elsewhere
+    np.testing.assert_allclose(e.root_relative_depth_mm[10:15], 50.0)
+    assert e.root_relative_depth_mm[:10].max() == 0.0 and e.summary_dict()["root_relative_depth_mm"] == pytest.approx(5.0)
+    sideways = true.copy()
+    sideways[10:15, wrist] += [200.0, 0.0, 0.0]
+    assert motion_errors(sideways, true).root_relative_depth_mm.max() == 0.0
     # the bones: the estimate's r_elbow-r_wrist length changes, the truth's rigid ones do not
+    assert e.bone_length_ratio["l_shoulder-l_elbow"] == pytest.approx(1.0)
+    assert e.bone_length_ratio["r_elbow-r_wrist"] > 1.0
+    longer = true.copy()
+    longer[:, wrist] += 0.1 * (true[:, wrist] - true[:, jm.JOINT_NAMES.index("r_elbow")])  # the forearm 10% longer
+    ratios = motion_errors(longer, true).bone_length_ratio
+    assert ratios["r_elbow-r_wrist"] == pytest.approx(1.1) and ratios["l_elbow-l_wrist"] == pytest.approx(1.0)
+    assert motion_errors(longer, true).summary_dict()["bone_length_error"] == pytest.approx(0.1 / 4)
     assert e.bone_std_mm["r_elbow-r_wrist"] > 10 and e.bone_std_mm["l_shoulder-l_elbow"] < 1e-6
 
 

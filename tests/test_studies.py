@@ -257,3 +257,34 @@ def test_a_study_command_line_reports_what_it_runs(toy, capsys):
     assert "ERROR toy/01: ValueError: job 1 failed on purpose" in out and "1 of 3 jobs have no result" in out
     studies.run_from_args(make(3), tmp / "study", args)
     assert "3 jobs, 2 already done, 1 to run" in capsys.readouterr().out
+
+
+def test_the_benchmarks_oracles_hand_over_the_truth_at_the_working_size():
+    import accuracy
+    import cv2
+    import numpy as np
+
+    import jaxmocap as jm
+    from jaxmocap.keypoints import KEYPOINT_JOINTS
+    from jaxmocap.synth import make_sequence
+
+    seq = make_sequence("joy", seed=0, width=320, height=240, n_frames=4, n_background=2)
+    kp = accuracy.true_keypoints(seq, 3)
+    assert kp.shape == (3, len(KEYPOINT_JOINTS), 3) and (kp[..., 2] == 1).all()
+    j = list(seq.joint_names).index("l_wrist")
+    uv, _ = seq.camera.project_np(seq.joints[2, j])
+    assert np.allclose(kp[2, KEYPOINT_JOINTS.index("l_wrist"), :2], uv, atol=1e-3)
+
+    obs = accuracy.true_observations(seq, 3, jm.TrackerConfig(), kp)
+    assert len(obs) == 3 and obs[0].shape == (120, 160)
+    want = cv2.resize(seq.class_maps[1], (160, 120), interpolation=cv2.INTER_NEAREST)
+    assert (np.asarray(obs[1].labels) == want).all()
+    # the keypoints moved to the working size: half the pixel coordinates (pixel centres kept)
+    assert np.allclose(np.asarray(obs[2].keypoints)[:, :2], (kp[2, :, :2] + 0.5) / 2 - 0.5, atol=1e-4)
+    # the avatar's shape: its longer forearm is the model's forearm length scale
+    base = accuracy.true_shape(dict(subject_scales={}))
+    longer = accuracy.true_shape(dict(subject_scales=dict(forearm_length=1.1)))
+    assert base.shape == (8, 3) and np.allclose(longer[[3, 6], 0], 1.1 * base[[3, 6], 0])
+    assert np.allclose(np.delete(longer, [3, 6], 0), np.delete(base, [3, 6], 0))
+    with pytest.raises(SystemExit, match="unknown"):
+        accuracy.main(["--devset", "", "--no-greta", "--oracle", "segmentation"])
