@@ -69,8 +69,14 @@ class RegistrationConfig:
     ``edge_simplex_factor`` x base step.
     """
 
-    region_iters: int = 120
-    edge_iters: int = 60
+    #: iterations of the region and the edge step per frame.  100 + 40 chosen on the
+    #: development set's validation clips (first 60 frames, root-relative error of elbows
+    #: and wrists: 169.4 mm against 169.6 at the previous 120 + 60; 120 + 40 179.2, 100 +
+    #: 20 175.4, 80 + 40 176.1, 180 + 0 183.0, 60 + 30 185.3) as the fewest that kept the
+    #: error; on test 202.1 against 218.5 mm; 0.84x the time per frame
+    #: (experiments/README.md, "Iterations per frame")
+    region_iters: int = 100
+    edge_iters: int = 40
     simplex_factor: float = 1.5
     edge_simplex_factor: float = 0.3
     collapse_fraction: float = 0.05

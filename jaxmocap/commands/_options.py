@@ -107,9 +107,9 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
                    "edge_iters, simplex_factor, ..., gradient), flat or under \"registration\"; a track.json "
                    "written by `jaxmocap track` also works")
     g.add_argument("--region-iters", type=_positive_int("--region-iters"), default=None, metavar="N",
-                   help="simplex iterations of the region step per frame (default 120)")
+                   help=f"simplex iterations of the region step per frame (default {RegistrationConfig.region_iters})")
     g.add_argument("--edge-iters", type=_positive_int("--edge-iters"), default=None, metavar="N",
-                   help="simplex iterations of the edge step per frame (default 60)")
+                   help=f"simplex iterations of the edge step per frame (default {RegistrationConfig.edge_iters})")
     g.add_argument("--simplex-factor", type=_positive_float("--simplex-factor"), default=None, metavar="X",
                    help="initial simplex size ratio (default 1.5; the thesis finds 1.5-2.0 best)")
     g.add_argument("--gradient", action="store_true", default=None,
