@@ -36,6 +36,12 @@ from .trackers import FrameEstimate, make_tracker
 from .trackers.base import frame_estimate
 
 
+def check_output_smoothing(s, what: str = "output_smoothing") -> None:
+    """Raise ValueError unless ``s`` is a number in [0, 1) (0: no smoothing)."""
+    if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0.0 <= s < 1.0:
+        raise ValueError(f"{what} must be a number in [0, 1) (0: no smoothing), got {s!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrackerConfig:
     """Which tracker and its settings (thesis defaults).
@@ -80,9 +86,7 @@ class TrackerConfig:
     progress: bool = True
 
     def __post_init__(self):
-        s = self.output_smoothing
-        if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0.0 <= s < 1.0:
-            raise ValueError(f"TrackerConfig.output_smoothing must be a number in [0, 1) (0: no smoothing), got {s!r}")
+        check_output_smoothing(self.output_smoothing, "TrackerConfig.output_smoothing")
 
     def resolved_registration(self) -> RegistrationConfig:
         """The registration settings with ``time_budget_ms`` turned into iteration counts

@@ -310,6 +310,15 @@ def test_eval_passes_every_tracker_option_on(seq_path, tmp_path, fake_tracker):
     assert json.loads((tmp_path / "o" / "track.json").read_text())["n_frames"] == 2
 
 
+def test_a_bad_output_smoothing_is_refused_with_the_configs_range(seq_path):
+    for bad, says in (("1.5", "must be a number in [0, 1)"), ("-0.1", "must be a number in [0, 1)"),
+                      ("half", "must be a number, got 'half'")):
+        with pytest.raises(SystemExit):
+            with contextlib.redirect_stderr(io.StringIO()) as err:
+                cli.main(["eval", str(seq_path), "--output-smoothing", bad])
+        assert "--output-smoothing" in err.getvalue() and says in err.getvalue(), (bad, err.getvalue())
+
+
 @pytest.mark.slow
 def test_track_calibrates_on_the_first_frame(seq_path, tmp_path):
     """Without --initial-pose the first frame is calibrated (compiles the calibration: slow)."""

@@ -19,7 +19,7 @@ from ..io.trackfile import TRACK_FORMAT, read_track_json
 from ..io.trackfile import config_to_json as config_to_dict
 from ..register import GradientConfig, RegistrationConfig
 from ..serialize import from_json
-from ..track import TrackerConfig
+from ..track import TrackerConfig, check_output_smoothing
 
 __all__ = ["parse_size", "parse_intrinsics", "parse_frames_or_seconds", "add_tracker_options", "config_from_dict",
            "config_to_dict", "load_config_file", "tracker_config", "load_initial_pose"]
@@ -89,8 +89,10 @@ def _smoothing(text):
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--output-smoothing must be a number, got {text!r}") from None
-    if not 0.0 <= v < 1.0:
-        raise argparse.ArgumentTypeError(f"--output-smoothing must be in [0, 1) (0: no smoothing), got {text!r}")
+    try:
+        check_output_smoothing(v, "--output-smoothing")  # the range TrackerConfig checks
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
     return v
 
 
@@ -122,7 +124,8 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
                    "iteration-allocation curve (instead of --region-iters/--edge-iters)")
     g.add_argument("--output-smoothing", type=_smoothing, default=None, metavar="S",
                    help="causal smoothing of the reported pose: each frame's output is (1 - S) x the estimate + S x "
-                   "the previous output (default 0.5; 0 = the estimates as they are; tracking is unchanged)")
+                   f"the previous output (default {TrackerConfig.output_smoothing}; 0 = the estimates as they are; "
+                   "tracking is unchanged)")
     g.add_argument("--first-pose", choices=("hanging",) + tuple(START_POSES), default=None,
                    help="the pose the subject takes in the first frame, where the calibration's pose search starts: "
                    "hanging (default: arms down, as the gestures start) or cactus (upper arms sideways, forearms up: "
