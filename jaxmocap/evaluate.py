@@ -237,12 +237,11 @@ def motion_errors(joints_est_mm, joints_true_mm, *, est_names=JOINT_NAMES, true_
         if uv_e is not None:
             image = np.linalg.norm(np.asarray(uv_e, np.float64) - uv_t, axis=-1).mean(-1)
     bones, ratios = {}, {}
-    for a, b in ARM_BONES:
-        e = _named(joints_est_mm, est_names, (a, b))
-        t = _named(joints_true_mm, true_names, (a, b))
-        length = np.linalg.norm(e[:, 1] - e[:, 0], axis=-1)
+    for a, b in ARM_BONES:  # their joints are among ``wanted``, already taken out above
+        i, j = wanted.index(a), wanted.index(b)
+        length = np.linalg.norm(est[:, j] - est[:, i], axis=-1)
         bones[f"{a}-{b}"] = float(length.std())
-        ratios[f"{a}-{b}"] = float(length.mean() / np.linalg.norm(t[:, 1] - t[:, 0], axis=-1).mean())
+        ratios[f"{a}-{b}"] = float(length.mean() / np.linalg.norm(true[:, j] - true[:, i], axis=-1).mean())
     return MotionErrors(
         root_relative_mm=d_rel.mean(-1), absolute_mm=d_abs, image_px=image,
         per_joint_root_relative_mm={j: float(d_rel[:, k].mean()) for k, j in enumerate(EVAL_JOINTS)},

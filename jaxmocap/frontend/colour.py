@@ -126,8 +126,7 @@ def silhouette_head_box(foreground: np.ndarray, frame_bgr: np.ndarray, config: F
         return None  # no shoulders below: the top of the silhouette is no head
     if len(widths) < 4:
         return None
-    top = y0  # the run starts at the component's top row
-    rows = slice(top, top + len(widths))
+    rows = slice(y0, y0 + len(widths))  # the run starts at the component's top row
     cols = slice(min(a for a, _ in spans), max(b for _, b in spans))
     skin = skin_prior_mask(frame_bgr, config)[rows, cols] & comp[rows, cols]
     if skin.sum() < max(8, 0.25 * comp[rows, cols].sum()):
@@ -140,7 +139,7 @@ def silhouette_head_box(foreground: np.ndarray, frame_bgr: np.ndarray, config: F
     sy, sx = np.nonzero(skin)
     side = max(4, int(max(widths)))
     cx = cols.start + 0.5 * (int(sx.min()) + int(sx.max()) + 1)
-    by = min(rows.start + int(sy.min()), max(top, rows.stop - side))
+    by = min(rows.start + int(sy.min()), max(y0, rows.stop - side))
     return (int(round(cx - side / 2)), by, side, min(side, fg.shape[0] - by))
 
 
