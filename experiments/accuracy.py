@@ -493,8 +493,8 @@ def main(argv=None) -> int:
     if unknown:
         raise SystemExit(f"--oracle: unknown {', '.join(sorted(unknown))}; choose from {', '.join(ORACLES)}")
     if oracle and args.keypoints:
-        raise SystemExit("--oracle and --keypoints: choose one source of keypoints (--oracle keypoints or "
-                         "--keypoints mediapipe), and leave --keypoints out with --oracle observation")
+        raise SystemExit("--oracle and --keypoints mediapipe do not go together: give the true keypoints with "
+                         "--oracle keypoints, or MediaPipe's with --keypoints mediapipe and no --oracle")
     wanted = [t for t in args.trackers.split(",") if t]
     for t in wanted:
         if t not in configs:
