@@ -32,10 +32,16 @@ under ``OUT/mediapipe/CLIP.npz`` (the peer's scores read the same files).
 the truth, to measure where the error comes from: ``observation``, the true class maps
 at the working size as the observation (bypassing the front end; edges at the class
 boundaries); ``keypoints``, the true joints' projections as 2-D keypoints (confidence
-1); ``pose``, the true first pose in place of the calibrated one; ``shape``, the
+1), or only some of them: ``elbows``, ``wrists`` (both: the elbows and the wrists, not
+the shoulders; the other keypoints get confidence 0); ``pose``, the true first pose in place of the calibrated one; ``shape``, the
 avatar's own bone lengths and limb radii as the model's shape scales
 (``calibration.subject_shape``; the calibration then finds only the depth and the pose).
 Each tracker ``NAME`` then runs as ``NAME+oracle-...``.
+
+``--save-tracks`` also writes each run's track as ``OUT/tracks/TRACKER/CLIP.npz``
+(``angles``, ``translation``, ``joints`` and ``joint_names``, ``shape``, ``frame_index``;
+the truth stays in the clip's file) for analyses of the tracks themselves
+(``experiments/error_anatomy.py``).
 """
 
 from __future__ import annotations
@@ -166,16 +172,30 @@ def start_failed(row: dict, error: Exception, t0: float) -> dict:
     return row
 
 
-ORACLES = ("observation", "keypoints", "pose", "shape")
+ORACLES = ("observation", "keypoints", "elbows", "wrists", "pose", "shape")
+#: the keypoint oracles that hand over only some joints (:data:`jaxmocap.keypoints.KEYPOINT_JOINTS`)
+ORACLE_KEYPOINT_JOINTS = {"elbows": ("l_elbow", "r_elbow"), "wrists": ("l_wrist", "r_wrist")}
 
 
-def true_keypoints(seq, T: int) -> np.ndarray:
-    """(T, K, 3) the true joints' projections at the frames' size, confidence 1."""
+def true_keypoints(seq, T: int, joints=None) -> np.ndarray:
+    """(T, K, 3) the true joints' projections at the frames' size, confidence 1 (0 for
+    the keypoint joints not in ``joints`` when it is given)."""
     from jaxmocap.keypoints import KEYPOINT_JOINTS
 
     rows = [list(seq.joint_names).index(j) for j in KEYPOINT_JOINTS]
     uv, _ = seq.camera.project_np(seq.joints[:T, rows])
-    return np.concatenate([uv, np.ones((T, len(rows), 1))], -1).astype(np.float32)
+    conf = np.array([1.0 if joints is None or j in joints else 0.0 for j in KEYPOINT_JOINTS])
+    return np.concatenate([uv, np.broadcast_to(conf[None, :, None], (T, len(rows), 1))], -1).astype(np.float32)
+
+
+def oracle_keypoint_joints(oracle: tuple):
+    """The keypoint joints ``oracle`` hands over: None (none), or a tuple of names."""
+    from jaxmocap.keypoints import KEYPOINT_JOINTS
+
+    if "keypoints" in oracle:
+        return tuple(KEYPOINT_JOINTS)
+    joints = tuple(j for o in oracle for j in ORACLE_KEYPOINT_JOINTS.get(o, ()))
+    return joints or None
 
 
 def true_shape(clip: dict) -> np.ndarray:
@@ -210,10 +230,11 @@ def true_observations(seq, T: int, config, keypoints: np.ndarray | None = None) 
 
 
 def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: str | None = None,
-                oracle: tuple = ()) -> dict:
+                oracle: tuple = (), tracks: str | None = None) -> dict:
     """One tracker on one clip, scored; ``landmarks``: a MediaPipe landmark file of the
     clip (:func:`mediapipe_landmarks`) whose 2-D landmarks go in as keypoints;
-    ``oracle``: the parts of the truth handed to the tracker (:data:`ORACLES`)."""
+    ``oracle``: the parts of the truth handed to the tracker (:data:`ORACLES`);
+    ``tracks``: a folder to save the track in (:func:`save_track`)."""
     import jaxmocap as jm
 
     seq, T, row = clip_row(name, clip, frames)
@@ -223,8 +244,9 @@ def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: st
 
         lm = np.load(landmarks)
         keypoints = from_mediapipe(lm["image"][:T], lm["visibility"][:T], lm["detected"][:T])
-    if "keypoints" in oracle:
-        keypoints = true_keypoints(seq, T)
+    kp_joints = oracle_keypoint_joints(oracle)
+    if kp_joints is not None:
+        keypoints = true_keypoints(seq, T, kp_joints)
     observations = None
     if "observation" in oracle:
         observations, keypoints = true_observations(seq, T, config, keypoints), None
@@ -241,7 +263,16 @@ def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: st
     except Exception as e:  # the start failed: no face, the calibration, the background
         return start_failed(row, e, t0)
     row["wall_s"] = time.perf_counter() - t0
+    if tracks is not None and tr is not None and tr.n_frames:
+        save_track(Path(tracks) / name / f"{clip['name']}.npz", tr)
     return score_track(row, tr, seq)
+
+
+def save_track(path: Path, tr) -> None:
+    """A track's poses and joints as ``.npz`` (``--save-tracks``)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, angles=tr.angles, translation=tr.translation, joints=tr.joints,
+                        joint_names=np.array(tr.joint_names), shape=tr.shape, frame_index=tr.frame_index)
 
 
 def score_track(row: dict, tr, seq) -> dict:
@@ -263,12 +294,12 @@ def score_track(row: dict, tr, seq) -> dict:
 
 
 def tracker_job(tracker: str, config: dict, clip: dict, frames: int | None = None, landmarks: str | None = None,
-                oracle: tuple = ()) -> dict:
+                oracle: tuple = (), tracks: str | None = None) -> dict:
     """A study job: :func:`run_tracker` with the config as JSON (``serialize.to_json``)."""
     import jaxmocap as jm
     from jaxmocap.serialize import from_json
 
-    return run_tracker(tracker, from_json(jm.TrackerConfig, config), clip, frames, landmarks, tuple(oracle))
+    return run_tracker(tracker, from_json(jm.TrackerConfig, config), clip, frames, landmarks, tuple(oracle), tracks)
 
 
 def start_job(config: dict, clip: dict) -> dict:
@@ -284,17 +315,19 @@ def start_job(config: dict, clip: dict) -> dict:
 
 
 def tracker_jobs(configs: dict, todo: list[dict], frames: int | None, prefix: str = "",
-                 landmarks: dict | None = None, oracle: tuple = ()) -> list:
+                 landmarks: dict | None = None, oracle: tuple = (), tracks: str | None = None) -> list:
     """One job per (tracker, clip): its result under ``runs/PREFIX/TRACKER/CLIP.json``;
     with ``landmarks`` (clip name -> MediaPipe landmark file) the trackers run as
-    ``TRACKER+mp`` with them as keypoints, with ``oracle`` as ``TRACKER+oracle-...``."""
+    ``TRACKER+mp`` with them as keypoints, with ``oracle`` as ``TRACKER+oracle-...``;
+    with ``tracks`` (a folder) each job also saves its track there."""
     from jaxmocap.serialize import to_json
     from jaxmocap.studies import Job
 
     suffix = ("" if landmarks is None else "+mp") + (("+oracle-" + "-".join(oracle)) if oracle else "")
     return [Job(f"{prefix}{t}{suffix}/{clip['name']}", "accuracy:tracker_job",
                 dict(tracker=t + suffix, config=to_json(cfg), clip=clip, frames=frames,
-                     landmarks=None if landmarks is None else landmarks[clip["name"]], oracle=list(oracle)),
+                     landmarks=None if landmarks is None else landmarks[clip["name"]], oracle=list(oracle),
+                     tracks=tracks),
                 path=(str(HERE),))
             for t, cfg in configs.items() for clip in todo]
 
@@ -465,9 +498,12 @@ def main(argv=None) -> int:
                     help="run the trackers with MediaPipe's 2-D landmarks as keypoints (as TRACKER+mp)")
     ap.add_argument("--oracle", default="", metavar="observation,keypoints,pose,shape",
                     help="hand the trackers parts of the truth (where the error comes from): the true class maps as "
-                    "the observation, the true joints' projections as keypoints, the true first pose, the avatar's shape")
+                    "the observation, the true joints' projections as keypoints (or only the elbows', the wrists'), "
+                    "the true first pose, the avatar's shape; any of " + ", ".join(ORACLES))
     ap.add_argument("--frames", type=int, default=None, help="at most N frames per clip")
     ap.add_argument("--out", default="results/accuracy")
+    ap.add_argument("--save-tracks", action="store_true",
+                    help="also write each run's track as OUT/tracks/TRACKER/CLIP.npz")
     ap.add_argument("--start-only", action="store_true",
                     help="only start each clip (face search, calibration, one step) with the default tracker; "
                     "writes OUT/starts.json")
@@ -511,7 +547,8 @@ def main(argv=None) -> int:
             if missing:
                 raise SystemExit(f"MediaPipe failed on {', '.join(missing)} (see {out / 'runs' / 'landmarks'}); "
                                  "rerun to try again")
-    jobs = tracker_jobs({t: configs[t] for t in wanted}, todo, args.frames, landmarks=landmarks, oracle=oracle)
+    jobs = tracker_jobs({t: configs[t] for t in wanted}, todo, args.frames, landmarks=landmarks, oracle=oracle,
+                        tracks=str(out / "tracks") if args.save_tracks else None)
     if args.peer == "mediapipe":
         jobs += [studies.Job(f"mediapipe/{clip['name']}", "accuracy:mediapipe_job",
                              dict(venv=str(venv), clip=clip, frames=args.frames, out=str(out)), path=(str(HERE),))

@@ -2,6 +2,7 @@
 (the real-time issue's leads; "Where a frame's time goes" in experiments/README.md).
 
     python experiments/render_variants.py            # both tables, about 2 minutes on 2 cores
+    python experiments/render_variants.py --stages   # where one evaluation's time goes, about 3 minutes
 
 Each variant is traced under its own setting and the variants take turns for
 ``--rounds`` rounds, so that the drift of the machine's speed (up to 2x over tens of
@@ -20,6 +21,13 @@ Variants:
 * ``no x-major run test`` (a bound, wrong pixels): the test that an x-major edge's
   run on a row is not empty dropped, to bound what its dependence of the low bound on
   the high one (and back) costs.
+
+``--stages`` instead times the hard evaluator cut after each of its stages (posing and
+projection, the silhouette slots, the paint order, the edge coefficients, the row spans,
+painting, the class counts and F, the edge samples and D_C), each cut reduced to a
+scalar so that nothing is left out, at one pose a trip and per pose in a batch of
+``--poses`` (chunks of 25 under ``vmap`` in a ``lax.map``), and a trip of 1 to 8 poses
+(what a simplex that evaluated several trial points a trip would pay).
 """
 
 from __future__ import annotations
@@ -86,11 +94,116 @@ def _alternate(fns: dict, rounds: int, measure) -> dict:
     return out
 
 
+def _stage(k: int, a, t, obs, model, cam, st, rc):
+    """The hard evaluator of one pose cut after stage ``k`` (``STAGES``), reduced to a scalar."""
+    from jaxmocap.costs import non_overlap_ratio
+    from jaxmocap.render import edges, project, renderer
+
+    def total(x):
+        return sum(jnp.sum(leaf.astype(jnp.float32)) for leaf in jax.tree_util.tree_leaves(x))
+
+    p = materialize(project.project(a, t, model=model, camera=cam, structure=st, shape=None))
+    if k == 0:
+        return total(p)
+    slots = materialize(project.silhouette_slots(p, st))
+    if k == 1:
+        return total(slots)
+    order = project.paint_order(p, st)
+    if k == 2:
+        return total(slots) + total(order)
+    sel = shade.span_slot_index(st)
+    prm = materialize(raster.edge_params(slots.a[sel], slots.b[sel], slots.valid[sel]))
+    if k == 3:
+        return total(prm) + total(order)
+    spans = shade.hard_spans(slots, order.present, st, cam.height)
+    if k == 4:
+        return total(spans)
+    painted = shade.paint(spans, order, st, cam.width)
+    if k == 5:
+        return total(painted)
+    n_b, n_ab = shade.class_counts(painted, obs.class_bits, st)
+    F = non_overlap_ratio(n_b, n_ab, obs.class_count)
+    if k == 6:
+        return F
+    es = renderer.edge_samples(renderer.HardFrame(painted, slots, slots.overflow), st, rc.edge_samples_hard)
+    s_, c_ = edges.hard_edge_sum(es, shade.segment_visible_bits(painted, st), obs.edge_distance_px, cam.width,
+                                 cam.height)
+    return F + s_ / jnp.maximum(c_, 1.0)
+
+
+STAGES = ("posing and projection", "+ silhouette slots", "+ paint order", "+ edge coefficients", "+ row spans",
+          "+ painting", "+ class counts (F)", "+ edge samples (D_C)")
+
+
+def stages(args) -> dict:
+    """``--stages``: the evaluator's time by stage, and trips of several poses."""
+    from jaxmocap.render.structure import render_structure
+
+    model, cam = jm.default_model(), jm.Camera.default()
+    st, rc = render_structure(model), RenderConfig()
+    rng = np.random.default_rng(0)
+    a, t = R.random_gesture_poses(rng, 1)
+    obs = prepare_observation(jm.observation_from_class_map(R.render_labels_reference(a[0], t[0], model=model, camera=cam)))
+    n = args.poses - args.poses % 25
+    A, T = (jnp.asarray(x, jnp.float32) for x in R.random_gesture_poses(rng, n))
+
+    def loop(f, trips, width):
+        run = jax.jit(lambda: jax.lax.fori_loop(0, trips, lambda i, c: c + 1e-9 * jnp.sum(
+            f(A[(i * width + jnp.arange(width)) % n] + 0 * c, T[(i * width + jnp.arange(width)) % n])), 0.0))
+        run().block_until_ready()
+        return lambda: run().block_until_ready()
+
+    def slope(pair):
+        t0 = time.perf_counter()
+        pair[0]()
+        t1 = time.perf_counter()
+        pair[1]()
+        t2 = time.perf_counter()
+        return ((t2 - t1) - (t1 - t0)) / 200 * 1e3
+
+    def batched(f):
+        run = jax.jit(lambda A, T: jax.lax.map(lambda x: f(*x), (A.reshape(-1, 25, 20), T.reshape(-1, 25, 3))))
+        jax.block_until_ready(run(A, T))
+
+        def timed():
+            t0 = time.perf_counter()
+            jax.block_until_ready(run(A, T))
+            return (time.perf_counter() - t0) / n * 1e3
+        return timed
+
+    cuts = {k: jax.vmap(lambda x, y, k=k: _stage(k, x, y, obs, model, cam, st, rc)) for k in range(len(STAGES))}
+    one = {k: (loop(f, 20, 1), loop(f, 220, 1)) for k, f in cuts.items()}
+    many = {k: batched(f) for k, f in cuts.items()}
+    full = cuts[len(STAGES) - 1]
+    widths = {w: (loop(full, 20, w), loop(full, 220, w)) for w in (1, 2, 3, 4, 8)}
+    lat = _alternate(one, args.rounds, slope)
+    per_pose = _alternate(many, args.rounds, lambda f: f())
+    wid = _alternate(widths, args.rounds, slope)
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}; 160x120, default mesh; {args.rounds} rounds, "
+          f"alternating; medians\n")
+    print(f"  {'the evaluator cut after':<26} {'one pose a trip, ms':>20} {'its stage':>10} "
+          f"{f'in {n} poses, ms a pose':>24} {'its stage':>10}")
+    prev = (0.0, 0.0)
+    for k, name in enumerate(STAGES):
+        lo, hi = statistics.median(lat[k]), statistics.median(per_pose[k])
+        print(f"  {name:<26} {lo:>20.3f} {lo - prev[0]:>10.3f} {hi:>24.4f} {hi - prev[1]:>10.4f}")
+        prev = (lo, hi)
+    print("\n  poses a trip: ms a trip (x one pose's, the median of the paired ratios)")
+    for w, v in wid.items():
+        ratio = statistics.median(np.array(v) / np.array(wid[1]))
+        print(f"  {w}: {statistics.median(v):.3f} ({ratio:.2f}x)")
+    return dict(one_pose_ms={STAGES[k]: v for k, v in lat.items()},
+                batch_ms_per_pose={STAGES[k]: v for k, v in per_pose.items()}, width_ms=wid)
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--poses", type=int, default=1000)
+    ap.add_argument("--stages", action="store_true", help="the evaluator's time by stage (see the docstring)")
     args = ap.parse_args(argv)
+    if args.stages:
+        return stages(args)
     model, cam = jm.default_model(), jm.Camera.default()
     rng = np.random.default_rng(0)
     a, t = R.random_gesture_poses(rng, 1)

@@ -286,5 +286,66 @@ def test_the_benchmarks_oracles_hand_over_the_truth_at_the_working_size():
     longer = accuracy.true_shape(dict(subject_scales=dict(forearm_length=1.1)))
     assert base.shape == (8, 3) and np.allclose(longer[[3, 6], 0], 1.1 * base[[3, 6], 0])
     assert np.allclose(np.delete(longer, [3, 6], 0), np.delete(base, [3, 6], 0))
+    # only some joints: the others keep their positions with confidence 0
+    wrists = accuracy.true_keypoints(seq, 3, accuracy.oracle_keypoint_joints(("wrists", "pose")))
+    assert np.allclose(wrists[..., :2], kp[..., :2])
+    assert [KEYPOINT_JOINTS[k] for k in np.flatnonzero(wrists[0, :, 2])] == ["l_wrist", "r_wrist"]
+    assert set(accuracy.oracle_keypoint_joints(("elbows", "wrists"))) == {"l_elbow", "r_elbow", "l_wrist", "r_wrist"}
+    assert accuracy.oracle_keypoint_joints(("keypoints", "elbows")) == tuple(KEYPOINT_JOINTS)
+    assert accuracy.oracle_keypoint_joints(("observation", "pose")) is None
     with pytest.raises(SystemExit, match="unknown"):
         accuracy.main(["--devset", "", "--no-greta", "--oracle", "segmentation"])
+
+
+def test_the_benchmark_saves_tracks_that_load_back(tmp_path):
+    import accuracy
+    import numpy as np
+
+    import jaxmocap as jm
+
+    T = 3
+    tr = jm.Track(angles=np.zeros((T, jm.N_ANGLES)), translation=np.ones((T, 3)),
+                  joints=np.arange(T * len(jm.JOINT_NAMES) * 3, dtype=float).reshape(T, -1, 3),
+                  region_residual=np.zeros(T), edge_residual=np.zeros(T), seconds=np.zeros(T),
+                  shape=np.ones((8, 3)), camera=jm.Camera(160, 120, 200, 200, 80, 60), frame_index=np.arange(2, 5))
+    path = tmp_path / "tracks" / "registration" / "clip.npz"
+    accuracy.save_track(path, tr)
+    back = np.load(path)
+    assert np.array_equal(back["joints"], tr.joints) and np.array_equal(back["frame_index"], [2, 3, 4])
+    assert tuple(back["joint_names"]) == tuple(jm.JOINT_NAMES) and back["shape"].shape == (8, 3)
+
+
+def test_error_anatomy_viterbi_finds_the_cheapest_path():
+    import itertools
+
+    import error_anatomy
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    unary, pair = rng.random((5, 3)), rng.random((4, 3, 3))
+    cost = lambda p: unary[np.arange(5), p].sum() + sum(pair[t, p[t], p[t + 1]] for t in range(4))  # noqa: E731
+    best = min(itertools.product(range(3), repeat=5), key=lambda p: cost(np.array(p)))
+    assert tuple(error_anatomy.viterbi(unary, pair)) == best
+
+
+def test_error_anatomy_of_a_perfect_track_is_zero():
+    import error_anatomy
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxmocap as jm
+    from jaxmocap.synth import make_sequence
+
+    seq = make_sequence("joy", seed=0, width=160, height=120, n_frames=5, n_background=1)
+    shape = np.asarray(jm.default_shape())
+    joints = np.stack([np.asarray(jm.forward_kinematics(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32),
+                                                        jnp.asarray(shape)).joints_cam_mm)
+                       for a, t in zip(seq.angles, seq.translation)])
+    track = dict(angles=seq.angles, translation=seq.translation, joints=joints, shape=shape,
+                 joint_names=np.array(jm.JOINT_NAMES), frame_index=np.arange(5))
+    r = error_anatomy.clip_anatomy(track, joints, jm.JOINT_NAMES, grid=[(1.0, 50.0)], true_angles=seq.angles,
+                                   true_translation=seq.translation)
+    assert r["tracker"] < 1e-3 and r["less bias"] < 1e-3 and r["sides oracle"] < 1e-3
+    assert r["hold first"] > 1.0 and r["true mean"] <= r["hold first"]  # joy moves its arms
+    assert r["corr x"] > 0.999 and r["resolved"]["1,50"] >= r["sides oracle"]
+    assert 0.0 <= r["prior picks truth"] <= 1.0 and 0.0 <= r["prior flat"] <= 1.0
