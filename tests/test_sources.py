@@ -148,3 +148,28 @@ def test_input_checks():
         sources.check_input(None, None)
     with pytest.raises(ValueError, match="camera index >= 0"):
         sources.check_input(None, -1)
+
+
+def test_read_frames_gives_every_input_frame_in_the_sources_order(tmp_path):
+    frames = _frames(5)
+    cam = jm.Camera(W, H, 80.0, 80.0, 31.5, 23.5)
+    seq = jm.save_sequence(tmp_path / "s.npz", jm.Sequence(frames=frames, background=_frames(2, 1), camera=cam, fps=20))
+    assert np.array_equal(sources.read_frames(seq), frames)  # its frames, not its background
+    folder = _folder(tmp_path / "f", frames, [f"x{k * 5}.png" for k in range(5)])  # x10 after x5
+    with open_source(folder, options=SourceOptions(background=Leading(frames=1))) as src:
+        via_source = [src.background[0]] + [f.image for f in src.frames()]
+    assert np.array_equal(sources.read_frames(folder), frames) and np.array_equal(np.stack(via_source), frames)
+    video = tmp_path / "v.avi"
+    vw = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25, (W, H))
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    got = sources.read_frames(video)
+    assert got.shape == frames.shape and np.abs(got.astype(int) - frames).mean() < 60  # MJPG of noise is lossy
+    with pytest.raises(ValueError, match="holds no PNG or JPEG"):
+        sources.read_frames(_folder(tmp_path / "empty", []))
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        sources.read_frames(tmp_path / "missing.npz")
+    (tmp_path / "bad.mp4").write_bytes(b"not a video")
+    with pytest.raises(ValueError, match="cannot read"):
+        sources.read_frames(tmp_path / "bad.mp4")

@@ -349,3 +349,23 @@ def test_error_anatomy_of_a_perfect_track_is_zero():
     assert r["hold first"] > 1.0 and r["true mean"] <= r["hold first"]  # joy moves its arms
     assert r["corr x"] > 0.999 and r["resolved"]["1,50"] >= r["sides oracle"]
     assert 0.0 <= r["prior picks truth"] <= 1.0 and 0.0 <= r["prior flat"] <= 1.0
+
+
+def test_mediapipe_keypoints_writes_a_file_that_track_reads(tmp_path):
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "experiments" / "peers"))
+    import mediapipe_keypoints
+
+    from jaxmocap.keypoints import KEYPOINT_JOINTS, MEDIAPIPE_LANDMARKS, load_keypoints
+
+    rng = np.random.default_rng(0)
+    lm = dict(image=rng.uniform(0, 160, (3, 33, 2)), visibility=rng.uniform(0, 1, (3, 33)),
+              detected=np.array([True, False, True]), world=rng.normal(size=(3, 33, 3)))
+    out = tmp_path / "kp.npz"
+    kp = mediapipe_keypoints.write_keypoints(out, lm)
+    back = load_keypoints(out)  # as jaxmocap track --keypoints reads it
+    assert back.shape == (3, len(KEYPOINT_JOINTS), 3) and np.allclose(back, kp)
+    # pixel centres at integers (MediaPipe puts the image corner at 0)
+    assert np.allclose(back[0, :, :2], lm["image"][0, list(MEDIAPIPE_LANDMARKS)] - 0.5) and (back[1, :, 2] == 0).all()
+    assert np.array_equal(np.load(out)["world"], lm["world"])

@@ -104,7 +104,8 @@ def add_input_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--keypoints", default=None, metavar="FILE.npz",
                    help="a 2-D detector's keypoints of the input's frames, added to the costs "
                    "(jaxmocap.keypoints): 'keypoints' (T, 6, 3) x px, y px, confidence of l/r shoulder, elbow, "
-                   "wrist at the input's size, one row per frame, or MediaPipe's landmarks as "
+                   "wrist at the input's size, one row per frame (experiments/peers/mediapipe_keypoints.py "
+                   "makes them with MediaPipe Pose), or MediaPipe's landmarks as "
                    "experiments/peers/mediapipe_pose.py writes them")
     g.add_argument("--max-frames", type=int, default=None, metavar="N", help="track at most N frames")
     g.add_argument("--seconds", type=float, default=None, metavar="S",

@@ -34,7 +34,7 @@ from ..camera import Camera
 
 __all__ = ["Frame", "Leading", "SourceOptions", "Source", "SequenceSource", "VideoSource", "ImageFolderSource",
            "CameraSource", "open_source", "check_input", "parse_frames_or_seconds", "parse_background",
-           "image_files", "DEFAULT_HFOV_DEG", "DEFAULT_FPS", "IMAGE_SUFFIXES"]
+           "image_files", "read_frames", "DEFAULT_HFOV_DEG", "DEFAULT_FPS", "IMAGE_SUFFIXES"]
 
 #: Field of view assumed for video, image and camera input without intrinsics, degrees.
 DEFAULT_HFOV_DEG = 55.0
@@ -226,6 +226,26 @@ def _read_images(files: list[Path], what: str) -> np.ndarray:
                              f"{out[0].shape[0]} like {files[0].name}; the images must have one size")
         out.append(img)
     return np.stack(out)
+
+
+def read_frames(path) -> np.ndarray:
+    """Every frame (T, H, W, 3) BGR uint8 of a sequence file (its ``frames``, not its
+    background), a video file or a folder of PNG/JPEG images, in the order the sources
+    read them: the rows that ``--keypoints`` lines up with (a video's empty-scene frames
+    included).  Raises with a clear message for input it cannot read."""
+    p = Path(path)
+    if p.is_dir():
+        files = image_files(p)
+        if not files:
+            raise ValueError(f"the folder {p} holds no PNG or JPEG images")
+        return _read_images(files, str(p))
+    if p.suffix.lower() == ".npz":
+        from ..sequence import load_sequence
+
+        if not p.is_file():
+            raise FileNotFoundError(f"{p} does not exist")
+        return np.asarray(load_sequence(p).frames)
+    return _read_video(p, str(p))
 
 
 def load_background_file(path: Path, width: int, height: int) -> np.ndarray:
