@@ -29,7 +29,14 @@ aligned, as :func:`jaxmocap.evaluate.motion_errors`) of:
 * ``prior picks truth``: at the true poses, the share of arm-frames where the prior
   puts the truth above all three of its arm's jumps (and ``prior flat``: where all four
   get the same, the pose outside the mixture's support), i.e. whether the prior could
-  tell the sides apart if the image positions were right.
+  tell the sides apart if the image positions were right;
+* with ``--costs``, the cost or the search: F (the hard non-overlapping ratio) against
+  the true class maps at the working size, every ``--costs-every``-th frame, of the
+  track's poses (``F track``), of the true poses with the track's shape (``F truth``)
+  and with the avatar's own (``F truth, its shape``), and the share of frames where the
+  track scores below the truth with the track's shape (``track < truth``: the cost
+  prefers the track's pose; above, the search fell short of the truth).  The track's
+  poses are its reported ones, so save tracks made with ``output_smoothing=0`` for this.
 
 Writes ``--out`` (markdown, and the same as JSON beside it).  The tracks are read as
 ``accuracy.py --save-tracks`` writes them (``TRACKS/CLIP.npz``); the truth from the
@@ -45,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+HERE = Path(__file__).resolve().parent
 ARM_JOINTS = ("elbow", "wrist")
 
 
@@ -120,6 +128,32 @@ def prior_at_truth(true_angles, true_translation, shape) -> tuple[float, float]:
     return float(np.mean(picks)), float(np.mean(flat))
 
 
+def cost_or_search(track: dict, seq, subject_shape, every: int = 4, working_size=(160, 120)) -> dict:
+    """F against the true class maps of the track's poses and of the true ones (with the
+    track's shape and with ``subject_shape``), every ``every``-th tracked frame."""
+    import cv2
+
+    import jaxmocap as jm
+    from jaxmocap.costs import evaluate_poses, prepare_observation
+
+    model, cam = jm.default_model(), seq.camera.scaled(*working_size)
+    rows = np.arange(0, len(track["frame_index"]), every)
+    f = {"F track": [], "F truth": [], "F truth, its shape": []}
+    for k in rows:
+        t = int(track["frame_index"][k])
+        labels = cv2.resize(np.asarray(seq.class_maps[t], np.uint8), working_size, interpolation=cv2.INTER_NEAREST)
+        obs = prepare_observation(jm.observation_from_class_map(labels))
+        for key, a, tr, sh in (("F track", track["angles"][k], track["translation"][k], track["shape"]),
+                               ("F truth", seq.angles[t], seq.translation[t], track["shape"]),
+                               ("F truth, its shape", seq.angles[t], seq.translation[t], subject_shape)):
+            F, _ = evaluate_poses(np.asarray(a, np.float32)[None], np.asarray(tr, np.float32)[None], obs, model=model,
+                                  camera=cam, shape=np.asarray(sh, np.float32))
+            f[key].append(float(F[0]))
+    out = {k: float(np.mean(v)) for k, v in f.items()}
+    out["track < truth"] = float(np.mean(np.array(f["F track"]) < np.array(f["F truth"])))
+    return out
+
+
 def clip_anatomy(track: dict, true_joints, true_names, grid, true_angles=None, true_translation=None) -> dict:
     """The figures of one clip (see the module docstring); ``grid``: (w, sigma) pairs;
     with the true angles and translations, the prior's choice at the truth too."""
@@ -189,6 +223,26 @@ def table(rows: dict, grid) -> tuple[str, dict]:
     return "\n".join(lines) + "\n", dict(mean=mean, resolved=mean_res, best=best)
 
 
+def avatar_shape(devset: Path, clip: str) -> np.ndarray:
+    """The model's shape nearest the clip's avatar (``accuracy.true_shape``)."""
+    sys.path.insert(0, str(HERE))
+    from accuracy import true_shape
+
+    manifest = json.loads((devset / "manifest.json").read_text())
+    entry = next(e for e in manifest["clips"] if e["name"] == clip)
+    return true_shape(dict(subject_scales=entry["subject"]["scales"]))
+
+
+def costs_table(rows: dict) -> str:
+    keys = ["F track", "F truth", "F truth, its shape", "track < truth"]
+    lines = ["", "| clip | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    means = {k: float(np.mean([r["costs"][k] for r in rows.values()])) for k in keys}
+    for name, c in list((n, r["costs"]) for n, r in rows.items()) + [("mean", means)]:
+        lines.append(f"| {name} | " + " | ".join(f"{100 * c[k]:.0f}%" if k == "track < truth" else f"{c[k]:.3f}"
+                                                  for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--devset", default="data/devset", help="the development set (its clips' truth)")
@@ -196,6 +250,9 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", default="0.1:50,0.3:50,1:50,0.3:100,1:100,1:200", metavar="W:SIGMA,...",
                     help="the (prior weight, sigma mm) pairs tried for the resolved sides")
     ap.add_argument("--out", default="results/error_anatomy.md")
+    ap.add_argument("--costs", action="store_true",
+                    help="also F of the track and of the truth against the true class maps (the cost or the search)")
+    ap.add_argument("--costs-every", type=int, default=4, metavar="K", help="with --costs: every K-th frame")
     args = ap.parse_args(argv)
     import jaxmocap as jm
 
@@ -213,8 +270,12 @@ def main(argv=None) -> int:
         fi = tr["frame_index"]
         truth = (None, None) if seq.angles is None else (seq.angles[fi], seq.translation[fi])
         rows[f.stem] = clip_anatomy(tr, seq.joints[fi], seq.joint_names, grid, *truth)
+        if args.costs:
+            rows[f.stem]["costs"] = cost_or_search(tr, seq, avatar_shape(Path(args.devset), f.stem), args.costs_every)
         print(f"{f.stem}: {rows[f.stem]['tracker']:.1f} mm, sides oracle {rows[f.stem]['sides oracle']:.1f}", flush=True)
     md, summary = table(rows, grid)
+    if args.costs:
+        md += costs_table(rows)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(md)

@@ -349,6 +349,10 @@ def test_error_anatomy_of_a_perfect_track_is_zero():
     assert r["hold first"] > 1.0 and r["true mean"] <= r["hold first"]  # joy moves its arms
     assert r["corr x"] > 0.999 and r["resolved"]["1,50"] >= r["sides oracle"]
     assert 0.0 <= r["prior picks truth"] <= 1.0 and 0.0 <= r["prior flat"] <= 1.0
+    # the cost or the search: the track is the truth, so it scores the truth's F, never below it
+    c = error_anatomy.cost_or_search(track, seq, shape, every=2)
+    assert c["F track"] == pytest.approx(c["F truth"]) == pytest.approx(c["F truth, its shape"])
+    assert c["track < truth"] == 0.0 and c["F track"] < 1.0
 
 
 def test_mediapipe_keypoints_writes_a_file_that_track_reads(tmp_path):
