@@ -237,15 +237,15 @@ def read_frames(path) -> np.ndarray:
     if p.is_dir():
         files = image_files(p)
         if not files:
-            raise ValueError(f"the folder {p} holds no PNG or JPEG images")
-        return _read_images(files, str(p))
+            raise ValueError(f"the input: the folder {p} holds no PNG or JPEG images")
+        return _read_images(files, "the input")
     if p.suffix.lower() == ".npz":
         from ..sequence import load_sequence
 
         if not p.is_file():
-            raise FileNotFoundError(f"{p} does not exist")
+            raise FileNotFoundError(f"the input: {p} does not exist")
         return np.asarray(load_sequence(p).frames)
-    return _read_video(p, str(p))
+    return _read_video(p, "the input")
 
 
 def load_background_file(path: Path, width: int, height: int) -> np.ndarray:
