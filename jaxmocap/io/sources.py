@@ -228,42 +228,36 @@ def _read_images(files: list[Path], what: str) -> np.ndarray:
     return np.stack(out)
 
 
+def _load_frames(p: Path, what: str, from_sequence) -> np.ndarray:
+    """The frames of an image folder, a video, or ``from_sequence(sequence)`` of a .npz."""
+    if p.is_dir():
+        files = image_files(p)
+        if not files:
+            raise ValueError(f"{what}: the folder {p} holds no PNG or JPEG images")
+        return _read_images(files, what)
+    if p.suffix.lower() == ".npz":
+        from ..sequence import load_sequence
+
+        return np.asarray(from_sequence(load_sequence(p)))
+    return _read_video(p, what)
+
+
 def read_frames(path) -> np.ndarray:
     """Every frame (T, H, W, 3) BGR uint8 of a sequence file (its ``frames``, not its
     background), a video file or a folder of PNG/JPEG images, in the order the sources
     read them: the rows that ``--keypoints`` lines up with (a video's empty-scene frames
     included).  Raises with a clear message for input it cannot read."""
     p = Path(path)
-    if p.is_dir():
-        files = image_files(p)
-        if not files:
-            raise ValueError(f"the input: the folder {p} holds no PNG or JPEG images")
-        return _read_images(files, "the input")
-    if p.suffix.lower() == ".npz":
-        from ..sequence import load_sequence
-
-        if not p.is_file():
-            raise FileNotFoundError(f"the input: {p} does not exist")
-        return np.asarray(load_sequence(p).frames)
-    return _read_video(p, "the input")
+    if p.suffix.lower() == ".npz" and not p.is_dir() and not p.is_file():
+        raise FileNotFoundError(f"the input: {p} does not exist")
+    return _load_frames(p, "the input", lambda seq: seq.frames)
 
 
 def load_background_file(path: Path, width: int, height: int) -> np.ndarray:
     """Empty-scene frames from a video, an image folder or a .npz sequence (its
     ``background``, else its frames), checked to be ``width`` x ``height``."""
     p = Path(path)
-    if p.is_dir():
-        files = image_files(p)
-        if not files:
-            raise ValueError(f"--background: the folder {p} holds no PNG or JPEG images")
-        frames = _read_images(files, "--background")
-    elif p.suffix.lower() == ".npz":
-        from ..sequence import load_sequence
-
-        seq = load_sequence(p)
-        frames = seq.background if len(seq.background) else seq.frames
-    else:
-        frames = _read_video(p, "--background")
+    frames = _load_frames(p, "--background", lambda seq: seq.background if len(seq.background) else seq.frames)
     if len(frames) == 0:
         raise ValueError(f"--background: {p} has zero frames")
     return _check_size(np.asarray(frames), width, height, f"--background {p}")
