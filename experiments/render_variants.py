@@ -94,6 +94,17 @@ def _alternate(fns: dict, rounds: int, measure) -> dict:
     return out
 
 
+def _slope(pair) -> float:
+    """ms a trip: the time of ``pair``'s long run (220 trips) less its short one (20), over 200."""
+    short, long = pair
+    t0 = time.perf_counter()
+    short()
+    t1 = time.perf_counter()
+    long()
+    t2 = time.perf_counter()
+    return ((t2 - t1) - (t1 - t0)) / 200 * 1e3
+
+
 def _stage(k: int, a, t, obs, model, cam, st, rc):
     """The hard evaluator of one pose cut after stage ``k`` (``STAGES``), reduced to a scalar."""
     from jaxmocap.costs import non_overlap_ratio
@@ -153,14 +164,6 @@ def stages(args) -> dict:
         run().block_until_ready()
         return lambda: run().block_until_ready()
 
-    def slope(pair):
-        t0 = time.perf_counter()
-        pair[0]()
-        t1 = time.perf_counter()
-        pair[1]()
-        t2 = time.perf_counter()
-        return ((t2 - t1) - (t1 - t0)) / 200 * 1e3
-
     def batched(f):
         run = jax.jit(lambda A, T: jax.lax.map(lambda x: f(*x), (A.reshape(-1, 25, 20), T.reshape(-1, 25, 3))))
         jax.block_until_ready(run(A, T))
@@ -176,9 +179,9 @@ def stages(args) -> dict:
     many = {k: batched(f) for k, f in cuts.items()}
     full = cuts[len(STAGES) - 1]
     widths = {w: (loop(full, 20, w), loop(full, 220, w)) for w in (1, 2, 3, 4, 8)}
-    lat = _alternate(one, args.rounds, slope)
+    lat = _alternate(one, args.rounds, _slope)
     per_pose = _alternate(many, args.rounds, lambda f: f())
-    wid = _alternate(widths, args.rounds, slope)
+    wid = _alternate(widths, args.rounds, _slope)
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; 160x120, default mesh; {args.rounds} rounds, "
           f"alternating; medians\n")
     print(f"  {'the evaluator cut after':<26} {'one pose a trip, ms':>20} {'its stage':>10} "
@@ -227,22 +230,13 @@ def main(argv=None) -> dict:
             return lambda: run(A, T).block_until_ready()
         return build
 
-    def slope(pair):
-        short, long = pair
-        t0 = time.perf_counter()
-        short()
-        t1 = time.perf_counter()
-        long()
-        t2 = time.perf_counter()
-        return ((t2 - t1) - (t1 - t0)) / 200 * 1e3
-
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; 160x120, default mesh; {args.rounds} rounds, alternating")
     latency = {}
     for span_name in ("as shipped", "spans materialized"):
         for batch_name, ev in (("vmap+map", vmap_map), ("one pose", one_pose)):
             latency[f"{batch_name}, {span_name}"] = (_traced(SPANS[span_name], trips(ev, 20)),
                                                     _traced(SPANS[span_name], trips(ev, 220)))
-    lat = _alternate(latency, args.rounds, slope)
+    lat = _alternate(latency, args.rounds, _slope)
     print("\none pose per trip (ms per evaluation)")
     for k, v in lat.items():
         print(f"  {k:>36}: {statistics.median(v):.3f} (range {min(v):.3f}-{max(v):.3f})")
