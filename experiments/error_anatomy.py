@@ -46,6 +46,7 @@ development set's clip files.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -73,9 +74,10 @@ def viterbi(unary: np.ndarray, pair: np.ndarray) -> np.ndarray:
     return path
 
 
-def depth_sides(angles, translation, shape):
-    """(joints (T, 7, J, 3) mm, log prior ratio (T, 7)) of each frame's pose and its six
-    kinematic jumps (left elbow / wrist / both, then the right's)."""
+@functools.cache
+def _sides_fn():
+    """The compiled :func:`depth_sides` (one program for every clip and shape; a new
+    one only for a new number of frames)."""
     import jax
     import jax.numpy as jnp
 
@@ -85,16 +87,20 @@ def depth_sides(angles, translation, shape):
 
     prior = PosePrior.load_default()
     proportions = jm.default_model().proportions
-    sh = jnp.asarray(shape, jnp.float32)
 
-    @jax.jit
-    @jax.vmap
-    def one(a, t):
-        poses = jnp.concatenate([a[None], kinematic_jumps(a, t, sh, proportions)])
-        joints = jax.vmap(lambda x: jm.forward_kinematics(x, t, sh, proportions).joints_cam_mm)(poses)
+    def one(a, t, shape):
+        poses = jnp.concatenate([a[None], kinematic_jumps(a, t, shape, proportions)])
+        joints = jax.vmap(lambda x: jm.forward_kinematics(x, t, shape, proportions).joints_cam_mm)(poses)
         return joints, log_ratio_to_box(prior, poses, 0.1)
 
-    j, lp = one(jnp.asarray(angles, jnp.float32), jnp.asarray(translation, jnp.float32))
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
+
+
+def depth_sides(angles, translation, shape):
+    """(joints (T, 7, J, 3) mm, log prior ratio (T, 7)) of each frame's pose and its six
+    kinematic jumps (left elbow / wrist / both, then the right's)."""
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    j, lp = _sides_fn()(f32(angles), f32(translation), f32(shape))
     return np.asarray(j, np.float64), np.asarray(lp, np.float64)
 
 
@@ -143,12 +149,13 @@ def cost_or_search(track: dict, seq, subject_shape, every: int = 4, working_size
         t = int(track["frame_index"][k])
         labels = cv2.resize(np.asarray(seq.class_maps[t], np.uint8), working_size, interpolation=cv2.INTER_NEAREST)
         obs = prepare_observation(jm.observation_from_class_map(labels))
-        for key, a, tr, sh in (("F track", track["angles"][k], track["translation"][k], track["shape"]),
-                               ("F truth", seq.angles[t], seq.translation[t], track["shape"]),
-                               ("F truth, its shape", seq.angles[t], seq.translation[t], subject_shape)):
-            F, _ = evaluate_poses(np.asarray(a, np.float32)[None], np.asarray(tr, np.float32)[None], obs, model=model,
-                                  camera=cam, shape=np.asarray(sh, np.float32))
-            f[key].append(float(F[0]))
+        # the three poses of the keys' order, one shape each, in one batch
+        angles = np.stack([track["angles"][k], seq.angles[t], seq.angles[t]]).astype(np.float32)
+        translation = np.stack([track["translation"][k], seq.translation[t], seq.translation[t]]).astype(np.float32)
+        shapes = np.stack([track["shape"], track["shape"], subject_shape]).astype(np.float32)
+        F, _ = evaluate_poses(angles, translation, obs, model=model, camera=cam, shape=shapes)
+        for key, v in zip(f, np.asarray(F)):
+            f[key].append(float(v))
     out = {k: float(np.mean(v)) for k, v in f.items()}
     out["track < truth"] = float(np.mean(np.array(f["F track"]) < np.array(f["F truth"])))
     return out
@@ -223,14 +230,13 @@ def table(rows: dict, grid) -> tuple[str, dict]:
     return "\n".join(lines) + "\n", dict(mean=mean, resolved=mean_res, best=best)
 
 
-def avatar_shape(devset: Path, clip: str) -> np.ndarray:
-    """The model's shape nearest the clip's avatar (``accuracy.true_shape``)."""
+def avatar_shapes(devset: Path) -> dict:
+    """Each clip's model shape nearest its avatar (``accuracy.true_shape``), by clip name."""
     sys.path.insert(0, str(HERE))
     from accuracy import true_shape
 
     manifest = json.loads((devset / "manifest.json").read_text())
-    entry = next(e for e in manifest["clips"] if e["name"] == clip)
-    return true_shape(dict(subject_scales=entry["subject"]["scales"]))
+    return {e["name"]: true_shape(dict(subject_scales=e["subject"]["scales"])) for e in manifest["clips"]}
 
 
 def costs_table(rows: dict) -> str:
@@ -260,6 +266,7 @@ def main(argv=None) -> int:
     files = sorted(Path(args.tracks).glob("*.npz"))
     if not files:
         raise SystemExit(f"no tracks in {args.tracks}: run accuracy.py with --save-tracks first")
+    shapes = avatar_shapes(Path(args.devset)) if args.costs else None
     rows = {}
     for f in files:
         clip = Path(args.devset) / "clips" / f.name
@@ -271,7 +278,7 @@ def main(argv=None) -> int:
         truth = (None, None) if seq.angles is None else (seq.angles[fi], seq.translation[fi])
         rows[f.stem] = clip_anatomy(tr, seq.joints[fi], seq.joint_names, grid, *truth)
         if args.costs:
-            rows[f.stem]["costs"] = cost_or_search(tr, seq, avatar_shape(Path(args.devset), f.stem), args.costs_every)
+            rows[f.stem]["costs"] = cost_or_search(tr, seq, shapes[f.stem], args.costs_every)
         print(f"{f.stem}: {rows[f.stem]['tracker']:.1f} mm, sides oracle {rows[f.stem]['sides oracle']:.1f}", flush=True)
     md, summary = table(rows, grid)
     if args.costs:
