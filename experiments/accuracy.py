@@ -33,8 +33,9 @@ the truth, to measure where the error comes from: ``observation``, the true clas
 at the working size as the observation (bypassing the front end; edges at the class
 boundaries); ``keypoints``, the true joints' projections as 2-D keypoints (confidence
 1), or only some of them: ``elbows``, ``wrists`` (both: the elbows and the wrists, not
-the shoulders; the other keypoints get confidence 0); ``pose``, the true first pose in place of the calibrated one; ``shape``, the
-avatar's own bone lengths and limb radii as the model's shape scales
+the shoulders; the other keypoints get confidence 0); ``pose``, the true first pose in
+place of the calibrated one; ``shape``, the avatar's own bone lengths and limb radii as
+the model's shape scales
 (``calibration.subject_shape``; the calibration then finds only the depth and the pose).
 Each tracker ``NAME`` then runs as ``NAME+oracle-...``.
 
