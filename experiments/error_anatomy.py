@@ -30,6 +30,17 @@ aligned, as :func:`jaxmocap.evaluate.motion_errors`) of:
   puts the truth above all three of its arm's jumps (and ``prior flat``: where all four
   get the same, the pose outside the mixture's support), i.e. whether the prior could
   tell the sides apart if the image positions were right;
+* the arms in the image and the size (a second table): ``forearm 2-D``, the median over
+  arm-frames of the forearm's image length over the truth's; ``wrist along forearm``,
+  the median of the wrist's image error along the true forearm's image direction
+  (pixels at the clip's own size; negative: the wrist falls short, towards the elbow);
+  ``depth``, the calibrated root depth's error (tracks saved with their
+  ``calibration_depth_mm``); ``by size``, the part of it that the size prior implies by
+  itself (``1/s - 1``, ``s`` the avatar's overall size over the default adult's); and
+  ``size floor``, what that depth error alone costs a tracker perfect in every other
+  respect (``|depth error|`` times the mean distance of the true elbows and wrists from
+  the shoulders' midpoint: the scene scaled about the camera by the depth error
+  projects the same);
 * with ``--costs``, the cost or the search: F (the hard non-overlapping ratio) against
   the true class maps at the working size, every ``--costs-every``-th frame, of the
   track's poses (``F track``), of the true poses with the track's shape (``F truth``)
@@ -200,6 +211,55 @@ def clip_anatomy(track: dict, true_joints, true_names, grid, true_angles=None, t
     return out
 
 
+def image_and_size(track: dict, camera, true_joints, true_names, true_depth_mm: float | None = None,
+                   subject_size: float | None = None) -> dict:
+    """The arms in the image and the calibrated size of one clip (see the module
+    docstring): ``forearm 2-D``, ``wrist along forearm`` (px), and with the true root
+    depth of the first tracked frame (and the avatar's overall size ``subject_size``),
+    ``depth``, ``by size`` and ``size floor`` (mm)."""
+    import jaxmocap as jm
+
+    est_names, names = list(track.get("joint_names", jm.JOINT_NAMES)), list(true_names)
+    uv = lambda joints, n, j: camera.project_np(joints[:, n.index(j)])[0]  # noqa: E731
+    ratio, along = [], []
+    for s in "lr":
+        e_el, e_wr = uv(track["joints"], est_names, f"{s}_elbow"), uv(track["joints"], est_names, f"{s}_wrist")
+        t_el, t_wr = uv(true_joints, names, f"{s}_elbow"), uv(true_joints, names, f"{s}_wrist")
+        t_len = np.linalg.norm(t_wr - t_el, axis=-1)
+        seen = t_len > 1.0  # a forearm pointing at the camera has no image direction
+        ratio.append(np.linalg.norm(e_wr - e_el, axis=-1)[seen] / t_len[seen])
+        along.append((((e_wr - t_wr) * (t_wr - t_el)).sum(-1) / np.maximum(t_len, 1e-9))[seen])
+    ratio, along = np.concatenate(ratio), np.concatenate(along)
+    out = {"forearm 2-D": float(np.median(ratio)) if len(ratio) else None,
+           "wrist along forearm": float(np.median(along)) if len(along) else None,
+           "depth": None, "by size": None, "size floor": None}
+    if true_depth_mm is not None and "calibration_depth_mm" in track:
+        err = float(track["calibration_depth_mm"]) / float(true_depth_mm) - 1.0
+        true = np.stack([_rel(true_joints, names, s) for s in "lr"], 1).reshape(len(true_joints), 4, 3)
+        out.update({"depth": err, "size floor": abs(err) * float(np.linalg.norm(true, axis=-1).mean())})
+        if subject_size is not None:
+            out["by size"] = 1.0 / float(subject_size) - 1.0
+    return out
+
+
+def image_table(rows: dict) -> str:
+    keys = ["forearm 2-D", "wrist along forearm", "depth", "by size", "size floor"]
+    fmt = {"forearm 2-D": "{:.2f}", "wrist along forearm": "{:+.1f}", "depth": "{:+.1%}", "by size": "{:+.1%}",
+           "size floor": "{:.1f}"}
+
+    def mean(k, absolute=False):
+        v = [r["image"][k] for r in rows.values() if r["image"].get(k) is not None]
+        return float(np.mean(np.abs(v) if absolute else v)) if v else None
+
+    lines = ["", "| clip | forearm 2-D / truth's | wrist along forearm (px) | calibrated depth | of it by the size "
+             "prior | size floor (mm) |", "|---" * 6 + "|"]
+    means = {k: mean(k, absolute=k in ("depth", "by size")) for k in keys}
+    for name, r in list((n, r["image"]) for n, r in rows.items()) + [("mean (depths: of the magnitudes)", means)]:
+        lines.append(f"| {name} | " + " | ".join("-" if r.get(k) is None else fmt[k].format(r[k]) for k in keys) + " |")
+    lines[-1] = lines[-1].replace("+", "")  # the mean depths are magnitudes
+    return "\n".join(lines) + "\n"
+
+
 def table(rows: dict, grid) -> tuple[str, dict]:
     keys = ["tracker", "hold first", "true mean", "less bias", "corr x", "corr y", "corr z", "sides oracle"]
     tail = ["prior picks truth", "prior flat"]
@@ -261,12 +321,13 @@ def main(argv=None) -> int:
     ap.add_argument("--costs-every", type=int, default=4, metavar="K", help="with --costs: every K-th frame")
     args = ap.parse_args(argv)
     import jaxmocap as jm
+    from jaxmocap.calibrate.parameters import size_scale
 
     grid = [tuple(float(v) for v in p.split(":")) for p in args.grid.split(",") if p]
     files = sorted(Path(args.tracks).glob("*.npz"))
     if not files:
         raise SystemExit(f"no tracks in {args.tracks}: run accuracy.py with --save-tracks first")
-    shapes = avatar_shapes(Path(args.devset)) if args.costs else None
+    shapes = avatar_shapes(Path(args.devset))
     rows = {}
     for f in files:
         clip = Path(args.devset) / "clips" / f.name
@@ -277,10 +338,14 @@ def main(argv=None) -> int:
         fi = tr["frame_index"]
         truth = (None, None) if seq.angles is None else (seq.angles[fi], seq.translation[fi])
         rows[f.stem] = clip_anatomy(tr, seq.joints[fi], seq.joint_names, grid, *truth)
+        rows[f.stem]["image"] = image_and_size(
+            tr, seq.camera, seq.joints[fi], seq.joint_names, None if seq.translation is None else
+            seq.translation[fi[0], 2], size_scale(np.asarray(shapes[f.stem], np.float64)))
         if args.costs:
             rows[f.stem]["costs"] = cost_or_search(tr, seq, shapes[f.stem], args.costs_every)
         print(f"{f.stem}: {rows[f.stem]['tracker']:.1f} mm, sides oracle {rows[f.stem]['sides oracle']:.1f}", flush=True)
     md, summary = table(rows, grid)
+    md += image_table(rows)
     if args.costs:
         md += costs_table(rows)
     out = Path(args.out)

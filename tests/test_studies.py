@@ -313,6 +313,10 @@ def test_the_benchmark_saves_tracks_that_load_back(tmp_path):
     back = np.load(path)
     assert np.array_equal(back["joints"], tr.joints) and np.array_equal(back["frame_index"], [2, 3, 4])
     assert tuple(back["joint_names"]) == tuple(jm.JOINT_NAMES) and back["shape"].shape == (8, 3)
+    assert "calibration_depth_mm" not in back  # a track given its first pose was not calibrated
+    calibrated = jm.Track(**{**vars(tr), "calibration": dict(depth_mm=1834.5)})
+    accuracy.save_track(path, calibrated)
+    assert float(np.load(path)["calibration_depth_mm"]) == 1834.5
 
 
 def test_error_anatomy_viterbi_finds_the_cheapest_path():
@@ -353,6 +357,23 @@ def test_error_anatomy_of_a_perfect_track_is_zero():
     c = error_anatomy.cost_or_search(track, seq, shape, every=2)
     assert c["F track"] == pytest.approx(c["F truth"]) == pytest.approx(c["F truth, its shape"])
     assert c["track < truth"] == 0.0 and c["F track"] < 1.0
+    # the arms in the image and the size: exact for the truth itself, with a calibrated
+    # depth 10 % too far costing 10 % of the arms' distance from the shoulders
+    depth = float(seq.translation[0, 2])
+    im = error_anatomy.image_and_size(dict(track, calibration_depth_mm=1.1 * depth), seq.camera, joints,
+                                      jm.JOINT_NAMES, depth, subject_size=1.25)
+    rel = np.stack([error_anatomy._rel(joints, jm.JOINT_NAMES, s) for s in "lr"], 1).reshape(5, 4, 3)
+    assert im["forearm 2-D"] == pytest.approx(1.0) and im["wrist along forearm"] == pytest.approx(0.0, abs=1e-6)
+    assert im["depth"] == pytest.approx(0.1) and im["by size"] == pytest.approx(-0.2)
+    assert im["size floor"] == pytest.approx(0.1 * np.linalg.norm(rel, axis=-1).mean())
+    assert error_anatomy.image_and_size(track, seq.camera, joints, jm.JOINT_NAMES, depth)["depth"] is None
+    # wrists moved a fifth of the way back to the elbows: the forearms short in the image
+    short = joints.copy()
+    for s in "lr":
+        el, wr = jm.JOINT_NAMES.index(f"{s}_elbow"), jm.JOINT_NAMES.index(f"{s}_wrist")
+        short[:, wr] = short[:, el] + 0.8 * (short[:, wr] - short[:, el])
+    im = error_anatomy.image_and_size(dict(track, joints=short), seq.camera, joints, jm.JOINT_NAMES)
+    assert im["forearm 2-D"] == pytest.approx(0.8, abs=0.02) and im["wrist along forearm"] < -0.5
 
 
 def test_mediapipe_keypoints_writes_a_file_that_track_reads(tmp_path):
