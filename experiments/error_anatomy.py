@@ -253,10 +253,13 @@ def image_table(rows: dict) -> str:
 
     lines = ["", "| clip | forearm 2-D / truth's | wrist along forearm (px) | calibrated depth | of it by the size "
              "prior | size floor (mm) |", "|---" * 6 + "|"]
-    means = {k: mean(k, absolute=k in ("depth", "by size")) for k in keys}
-    for name, r in list((n, r["image"]) for n, r in rows.items()) + [("mean (depths: of the magnitudes)", means)]:
-        lines.append(f"| {name} | " + " | ".join("-" if r.get(k) is None else fmt[k].format(r[k]) for k in keys) + " |")
-    lines[-1] = lines[-1].replace("+", "")  # the mean depths are magnitudes
+    magnitudes = ("depth", "by size")  # their means are of the magnitudes: no sign
+    means = {k: mean(k, absolute=k in magnitudes) for k in keys}
+    mean_fmt = {k: f.replace("+", "") if k in magnitudes else f for k, f in fmt.items()}
+    table_rows = [(n, r["image"], fmt) for n, r in rows.items()]
+    table_rows.append(("mean (depths: of the magnitudes)", means, mean_fmt))
+    for name, r, f in table_rows:
+        lines.append(f"| {name} | " + " | ".join("-" if r.get(k) is None else f[k].format(r[k]) for k in keys) + " |")
     return "\n".join(lines) + "\n"
 
 

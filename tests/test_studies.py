@@ -374,6 +374,10 @@ def test_error_anatomy_of_a_perfect_track_is_zero():
         short[:, wr] = short[:, el] + 0.8 * (short[:, wr] - short[:, el])
     im = error_anatomy.image_and_size(dict(track, joints=short), seq.camera, joints, jm.JOINT_NAMES)
     assert im["forearm 2-D"] == pytest.approx(0.8, abs=0.02) and im["wrist along forearm"] < -0.5
+    # the table's mean row: the depths' magnitudes unsigned, the wrists' signed mean kept
+    rows = {"a": {"image": {**im, "wrist along forearm": 2.0, "depth": -0.1, "by size": 0.02}},
+            "b": {"image": {**im, "wrist along forearm": 1.0, "depth": 0.05, "by size": None}}}
+    assert error_anatomy.image_table(rows).splitlines()[-1].split(" | ")[2:5] == ["+1.5", "7.5%", "2.0%"]
 
 
 def test_mediapipe_keypoints_writes_a_file_that_track_reads(tmp_path):
