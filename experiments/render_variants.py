@@ -3,6 +3,7 @@
 
     python experiments/render_variants.py            # both tables, about 2 minutes on 2 cores
     python experiments/render_variants.py --stages   # where one evaluation's time goes, about 3 minutes
+    python experiments/render_variants.py --kernels  # per-piece loops against one reduction, about 2 minutes
 
 Each variant is traced under its own setting and the variants take turns for
 ``--rounds`` rounds, so that the drift of the machine's speed (up to 2x over tens of
@@ -21,6 +22,14 @@ Variants:
 * ``no x-major run test`` (a bound, wrong pixels): the test that an x-major edge's
   run on a row is not empty dropped, to bound what its dependence of the low bound on
   the high one (and back) costs.
+
+``--kernels`` instead compares the evaluator as shipped with its per-piece loops of
+before 2026-12-24 (kept here for timing only): the class counts as one popcount per
+visible piece, the segments' and components' painter's keys as one masked mean each, the
+pieces' presence and keys gathered one by one.  Both give the same costs (the costs'
+largest difference is printed).  For each: the kernels (fusions) XLA compiles for one
+pose, the compile time, the latency of one pose a trip and the evaluations per second of
+``--poses`` poses.
 
 ``--stages`` instead times the hard evaluator cut after each of its stages (posing and
 projection, the silhouette slots, the paint order, the edge coefficients, the row spans,
@@ -199,14 +208,137 @@ def stages(args) -> dict:
                 batch_ms_per_pose={STAGES[k]: v for k, v in per_pose.items()}, width_ms=wid)
 
 
+# --- the per-piece loops of before 2026-12-24 (timing only; see --kernels) -----------------
+
+def _loop_class_counts(painted, obs_bits, structure):
+    st = structure
+    n_b, n_ab = [jnp.int32(0)] * 3, [jnp.int32(0)] * 3
+    split_of = {s: i for i, s in enumerate(st.split_segments)}
+    for s, pieces in enumerate(st.segment_pieces):
+        bits = [painted.split[split_of[s]][j] for j in range(len(pieces))] if s in split_of else [painted.segment[s]]
+        for k, v in zip(pieces, bits):
+            c = st.piece_class[k] - 1
+            n_b[c] = n_b[c] + jnp.sum(shade.popcount(v))
+            n_ab[c] = n_ab[c] + jnp.sum(shade.popcount(v & obs_bits[c]))
+    return jnp.stack(n_b), jnp.stack(n_ab)
+
+
+def _loop_mean(x, m):
+    n = jnp.sum(m)
+    return jnp.where(n > 0, jnp.sum(jnp.where(m, x, 0.0)) / jnp.maximum(n, 1), jnp.mean(x))
+
+
+def _loop_segment_keys(p, structure):
+    return jnp.stack([_loop_mean(p.face_depth[a:b], p.front[a:b]) for a, b in structure.segment_face_slices])
+
+
+def _loop_paint_order(p, structure):
+    from jaxmocap.render import project
+
+    st = structure
+    seg_order = project._rank_order(-_loop_segment_keys(p, st))
+    comp_key = [_loop_mean(p.face_depth[f], p.front[f]) for f in st.component_faces]
+    comp_present = [jnp.any(p.front[f]) for f in st.component_faces]
+    tri = jnp.asarray(st.tri_faces)
+    tri_depth = p.face_depth[tri] if len(st.tri_faces) else jnp.zeros((0,))
+    tri_front = p.front[tri] if len(st.tri_faces) else jnp.zeros((0,), bool)
+    intra = [project._rank_order(jnp.stack([-1e6 - comp_key[st.piece_index[k] - st.n_segments]
+                                            if st.piece_kind[k] == 1 else -tri_depth[st.piece_index[k]]
+                                            for k in pieces])) for pieces in st.split_segment_pieces]
+    present = [jnp.bool_(True) if kind == 0 else comp_present[index - st.n_segments] if kind == 1
+               else tri_front[index] for kind, index in zip(st.piece_kind, st.piece_index)]
+    return project.PaintOrder(seg_order, tuple(intra), jnp.stack(present))
+
+
+def _shipped(build):
+    fn = build()
+    fn()
+    return fn
+
+
+def _with_loops(build):
+    """``build()``'s function traced (and compiled) with the per-piece loops."""
+    from jaxmocap.render import project
+
+    saved = shade.class_counts, project.paint_order
+    shade.class_counts, project.paint_order = _loop_class_counts, _loop_paint_order
+    try:
+        fn = build()
+        fn()
+        return fn
+    finally:
+        shade.class_counts, project.paint_order = saved
+
+
+def kernels(args) -> dict:
+    """``--kernels``: the evaluator as shipped against its per-piece loops."""
+    model, cam = jm.default_model(), jm.Camera.default()
+    rng = np.random.default_rng(0)
+    a, t = R.random_gesture_poses(rng, 1)
+    labels = R.render_labels_reference(a[0], t[0], model=model, camera=cam)
+    obs = prepare_observation(jm.observation_from_class_map(labels))
+    A, T = (jnp.asarray(x, jnp.float32) for x in R.random_gesture_poses(rng, args.poses))
+    variants = {"as shipped": _shipped, "per-piece loops": _with_loops}
+    info, lat, thr, costs = {}, {}, {}, {}
+    for name, trace in variants.items():
+        def compiled():
+            f = jax.jit(lambda a, t: evaluate_prepared(a, t, obs, model=model, camera=cam))
+            t0 = time.perf_counter()
+            c = f.lower(A[:1], T[:1]).compile()
+            info[name] = (c.as_text().count(" fusion("), time.perf_counter() - t0)
+            return lambda: None
+        trace(compiled)
+
+        def trips(n):
+            def build():
+                run = jax.jit(lambda A, T: jax.lax.fori_loop(0, n, lambda i, acc: acc + sum(
+                    jnp.sum(x) for x in evaluate_prepared(A[:1] + 1e-4 * acc, T[:1], obs, model=model, camera=cam)),
+                    0.0))
+                return lambda: run(A, T).block_until_ready()
+            return build
+        lat[name] = (trace(trips(20)), trace(trips(220)))
+
+        def batch():
+            f = jax.jit(lambda A, T: evaluate_prepared(A, T, obs, model=model, camera=cam))
+            costs[name] = f(A, T)
+            return lambda: jax.block_until_ready(f(A, T))
+        thr[name] = trace(batch)
+
+    def rate(fn):
+        t0 = time.perf_counter()
+        fn()
+        return args.poses / (time.perf_counter() - t0)
+
+    lat_ms = _alternate(lat, args.rounds, _slope)
+    rates = _alternate(thr, args.rounds, rate)
+    diff = max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(costs["as shipped"], costs["per-piece loops"]))
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}; 160x120, default mesh; {args.rounds} rounds, "
+          f"alternating; medians (ranges)\n")
+    print(f"  {'':<16} {'kernels':>8} {'compile, s':>11} {'one pose a trip, ms':>26} "
+          f"{f'{args.poses} poses, evals/s':>26}")
+    for name in variants:
+        v, r = lat_ms[name], rates[name]
+        print(f"  {name:<16} {info[name][0]:>8d} {info[name][1]:>11.1f} "
+              f"{statistics.median(v):>10.3f} ({min(v):.3f}-{max(v):.3f}) {statistics.median(r):>12.0f} "
+              f"({min(r):.0f}-{max(r):.0f})")
+    ratio = statistics.median(np.array(lat_ms["as shipped"]) / np.array(lat_ms["per-piece loops"]))
+    print(f"\n  latency as shipped / per-piece loops (median of the paired ratios): {ratio:.2f}")
+    print(f"  largest difference of the {args.poses} poses' F and D_C: {diff:.2e}")
+    return dict(kernels={k: v[0] for k, v in info.items()}, compile_s={k: v[1] for k, v in info.items()},
+                latency_ms=lat_ms, throughput=rates, max_cost_difference=diff)
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--poses", type=int, default=1000)
     ap.add_argument("--stages", action="store_true", help="the evaluator's time by stage (see the docstring)")
+    ap.add_argument("--kernels", action="store_true", help="the per-piece loops against one reduction (docstring)")
     args = ap.parse_args(argv)
     if args.stages:
         return stages(args)
+    if args.kernels:
+        return kernels(args)
     model, cam = jm.default_model(), jm.Camera.default()
     rng = np.random.default_rng(0)
     a, t = R.random_gesture_poses(rng, 1)

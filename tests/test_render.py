@@ -140,3 +140,30 @@ def test_render_inputs_are_checked(setup):
         render.RenderConfig(sigma=-1.0)
     with pytest.raises(ValueError, match="traced"):
         jax.jit(lambda mm: render.render_labels(jnp.zeros(20), jnp.array([0, 0, 1400.0]), model=mm, camera=cam))(model)
+
+
+def test_class_counts_are_the_label_maps_counts(setup):
+    """The evaluator's per-class counts (whole segments and the pieces of split ones summed
+    by a static one-hot) are exactly the counts of its own label map against the
+    observation's, including the split sleeves' pieces."""
+    from jaxmocap.render import renderer, shade
+
+    model, cam, labels, _ = setup
+    st = render_structure(model)
+    assert st.split_segments  # the default mesh's sleeves split into pieces of two classes
+    rng = np.random.default_rng(3)
+    a, t = sample_poses(rng, 6)
+    obs_labels = R.render_labels_reference(a[0], t[0], model=model, camera=cam)
+    prepared = costs.prepare_observation(observation_from_class_map(obs_labels))
+
+    @jax.jit
+    def counts(a, t):
+        frame = renderer.hard_frame(a, t, None, model=model, camera=cam, structure=st)
+        return shade.class_counts(frame.painted, prepared.class_bits, st)
+
+    for i in range(len(a)):
+        lab = np.asarray(labels(a[i], t[i]))
+        n_b, n_ab = (np.asarray(x) for x in counts(jnp.asarray(a[i], jnp.float32), jnp.asarray(t[i], jnp.float32)))
+        want_b = [int((lab == c).sum()) for c in (1, 2, 3)]
+        want_ab = [int(((lab == c) & (obs_labels == c)).sum()) for c in (1, 2, 3)]
+        assert n_b.tolist() == want_b and n_ab.tolist() == want_ab, (i, n_b, want_b, n_ab, want_ab)

@@ -131,15 +131,31 @@ def silhouette_slots(p: Projected, structure: RenderStructure) -> Slots:
     return Slots(a_pts, b_pts, ok, overflow)
 
 
-def _masked_mean(x, m):
-    n = jnp.sum(m)
-    return jnp.where(n > 0, jnp.sum(jnp.where(m, x, 0.0)) / jnp.maximum(n, 1), jnp.mean(x))
+def _masked_means(x, m, member):
+    """Per row of the static membership ``member`` (K, F): the mean of ``x`` (F,) over the
+    members where ``m`` (F,), over all members where none is.  One reduction for all K
+    rows, not a slice and a mean per row (a kernel each to compile; see
+    :func:`jaxmocap.render.shade.class_counts`)."""
+    member = jnp.asarray(member)
+    sel = member & m[None, :]
+    n = jnp.sum(sel, axis=1)
+    mean_sel = jnp.sum(jnp.where(sel, x[None, :], 0.0), axis=1) / jnp.maximum(n, 1)
+    mean_all = jnp.sum(jnp.where(member, x[None, :], 0.0), axis=1) / jnp.maximum(jnp.sum(member, axis=1), 1)
+    return jnp.where(n > 0, mean_sel, mean_all)
+
+
+def _membership(face_sets, n_faces: int) -> np.ndarray:
+    member = np.zeros((len(face_sets), n_faces), bool)
+    for k, faces in enumerate(face_sets):
+        member[k, faces] = True
+    return member
 
 
 def segment_keys(p: Projected, structure: RenderStructure) -> jnp.ndarray:
     """Painter's key of each segment (mm, larger = farther): the mean centroid depth of its
     front-facing triangles (of all of them when none faces the camera)."""
-    return jnp.stack([_masked_mean(p.face_depth[a:b], p.front[a:b]) for a, b in structure.segment_face_slices])
+    faces = [np.arange(a, b) for a, b in structure.segment_face_slices]
+    return _masked_means(p.face_depth, p.front, _membership(faces, p.face_depth.shape[0]))
 
 
 def _rank_order(key):
@@ -167,30 +183,20 @@ def paint_order(p: Projected, structure: RenderStructure) -> PaintOrder:
     """
     st = structure
     seg_order = _rank_order(-segment_keys(p, st))  # far (large depth) first
-    comp_key, comp_present = [], []
-    for faces in st.component_faces:
-        fr = p.front[faces]
-        comp_key.append(_masked_mean(p.face_depth[faces], fr))
-        comp_present.append(jnp.any(fr))
-    tri = jnp.asarray(st.tri_faces)
-    tri_depth = p.face_depth[tri] if len(st.tri_faces) else jnp.zeros((0,))
-    tri_front = p.front[tri] if len(st.tri_faces) else jnp.zeros((0,), bool)
-    present = []
-    intra = []
-    for seg_pieces in st.split_segment_pieces:
-        keys = []
-        for k in seg_pieces:
-            kind, index = st.piece_kind[k], st.piece_index[k]
-            if kind == 1:
-                keys.append(-1e6 - comp_key[index - st.n_segments])  # components first, far first
-            else:
-                keys.append(-tri_depth[index])
-        intra.append(_rank_order(jnp.stack(keys)))
-    for kind, index in zip(st.piece_kind, st.piece_index):
-        if kind == 0:
-            present.append(jnp.bool_(True))
-        elif kind == 1:
-            present.append(comp_present[index - st.n_segments])
-        else:
-            present.append(tri_front[index])
-    return PaintOrder(seg_order, tuple(intra), jnp.stack(present))
+    kind, index = np.array(st.piece_kind), np.array(st.piece_index)
+    comp = np.where(kind == 1, index - st.n_segments, 0)  # component of a kind-1 piece
+    tri = np.where(kind == 2, index, 0)  # triangle of a kind-2 piece
+    present = jnp.ones(len(kind), bool)
+    piece_key = jnp.zeros(len(kind))  # inside a split segment: components first, far first
+    if st.n_components:
+        member = _membership(st.component_faces, p.face_depth.shape[0])
+        comp_key = _masked_means(p.face_depth, p.front, member)
+        comp_present = jnp.any(jnp.asarray(member) & p.front[None, :], axis=1)
+        present = jnp.where(kind == 1, comp_present[comp], present)
+        piece_key = jnp.where(kind == 1, -1e6 - comp_key[comp], piece_key)
+    if len(st.tri_faces):
+        tri_faces = jnp.asarray(st.tri_faces)
+        present = jnp.where(kind == 2, p.front[tri_faces][tri], present)
+        piece_key = jnp.where(kind == 2, -p.face_depth[tri_faces][tri], piece_key)
+    intra = [_rank_order(piece_key[np.array(pieces)]) for pieces in st.split_segment_pieces]
+    return PaintOrder(seg_order, tuple(intra), present)

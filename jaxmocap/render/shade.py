@@ -168,24 +168,28 @@ def paint(spans: Spans, order, structure: RenderStructure, width: int) -> Painte
 
 
 def class_counts(painted: Painted, obs_bits, structure: RenderStructure):
-    """(|B_c| (3,), |A_c n B_c| (3,)) for classes 1..3 (head, arms, clothes)."""
+    """(|B_c| (3,), |A_c n B_c| (3,)) for classes 1..3 (head, arms, clothes).
+
+    One popcount over the whole segments' bits and one per split segment's pieces, summed
+    into the classes by a static one-hot, not a popcount per piece: with the paint order's
+    keys (:func:`jaxmocap.render.project.paint_order`) that is 300 fewer kernels for XLA
+    to compile, the evaluator compiled about 1 s (17%) sooner, the same costs and speed
+    (``experiments/render_variants.py --kernels``).  Not the pieces' bits stacked first:
+    that copy made a batch slower."""
     st = structure
-    n_b = [jnp.int32(0)] * 3
-    n_ab = [jnp.int32(0)] * 3
-    split_of = {s: i for i, s in enumerate(st.split_segments)}
-    for s, pieces in enumerate(st.segment_pieces):
-        if s in split_of:
-            v_all = painted.split[split_of[s]]
-            for j, k in enumerate(pieces):
-                c = st.piece_class[k]
-                n_b[c - 1] = n_b[c - 1] + jnp.sum(popcount(v_all[j]))
-                n_ab[c - 1] = n_ab[c - 1] + jnp.sum(popcount(v_all[j] & obs_bits[c - 1]))
-        else:
-            c = st.piece_class[pieces[0]]
-            v = painted.segment[s]
-            n_b[c - 1] = n_b[c - 1] + jnp.sum(popcount(v))
-            n_ab[c - 1] = n_ab[c - 1] + jnp.sum(popcount(v & obs_bits[c - 1]))
-    return jnp.stack(n_b), jnp.stack(n_ab)
+    seg_class = np.array([st.piece_class[pieces[0]] - 1 for pieces in st.segment_pieces])
+    whole = ~np.isin(np.arange(len(st.segment_pieces)), st.split_segments)  # its pieces count instead
+    n_b = [jnp.sum(popcount(painted.segment), axis=(1, 2))]
+    n_ab = [jnp.sum(popcount(painted.segment & obs_bits[seg_class]), axis=(1, 2))]
+    owner = [np.where(whole, seg_class, -1)]  # the class each count goes to (-1: none)
+    for s, bits in zip(st.split_segments, painted.split):
+        piece_class = np.array([st.piece_class[k] - 1 for k in st.segment_pieces[s]])
+        n_b.append(jnp.sum(popcount(bits), axis=(1, 2)))
+        n_ab.append(jnp.sum(popcount(bits & obs_bits[piece_class]), axis=(1, 2)))
+        owner.append(piece_class)
+    onehot = jnp.asarray(np.concatenate(owner)[:, None] == np.arange(3)[None, :])  # (counts, 3)
+    per_class = lambda n: jnp.sum(jnp.where(onehot, jnp.concatenate(n)[:, None], 0), axis=0)  # noqa: E731
+    return per_class(n_b), per_class(n_ab)
 
 
 def segment_visible_bits(painted: Painted, structure: RenderStructure):
