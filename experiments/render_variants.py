@@ -26,7 +26,8 @@ Variants:
 ``--kernels`` instead compares the evaluator as shipped with its per-piece loops of
 before 2026-12-24 (kept here for timing only): the class counts as one popcount per
 visible piece, the segments' and components' painter's keys as one masked mean each, the
-pieces' presence and keys gathered one by one.  Both give the same costs (the costs'
+pieces' presence and keys gathered one by one, the row spans put back in the pieces'
+static order a slice per piece.  Both give the same costs (the costs'
 largest difference is printed).  For each: the kernels (fusions) XLA compiles for one
 pose, the compile time, the latency of one pose a trip and the evaluations per second of
 ``--poses`` poses.
@@ -256,18 +257,69 @@ def _shipped(build):
     return fn
 
 
+def _loop_hard_spans(slots, present, structure, n_rows):
+    """The row spans put back in the pieces' static order, a slice per piece."""
+    st = structure
+    sel = shade.span_slot_index(st)
+    prm = materialize(raster.edge_params(slots.a[sel], slots.b[sel], slots.valid[sel]))
+    lo, hi = raster.edge_rows(prm, n_rows)
+    runs = []
+    for g in sorted(st.piece_groups):
+        c = st.group_capacity[g]
+        if runs and runs[-1][1] == c and runs[-1][0][-1] == g - 1:
+            runs[-1][0].append(g)
+        else:
+            runs.append(([g], c))
+    span_of, pos = {}, 0
+    for gs, c in runs:
+        n = len(gs) * c
+        lo_g = shade._fold(jnp.minimum, lo[pos:pos + n].reshape(len(gs), c, n_rows), axis=1)
+        hi_g = shade._fold(jnp.maximum, hi[pos:pos + n].reshape(len(gs), c, n_rows), axis=1)
+        for i, g in enumerate(gs):
+            span_of[g] = (lo_g[i], hi_g[i])
+        pos += n
+    T = len(st.tri_faces)
+    if T:
+        t_lo = shade._fold(jnp.minimum, lo[pos:pos + 3 * T].reshape(T, 3, n_rows), axis=1)
+        t_hi = shade._fold(jnp.maximum, hi[pos:pos + 3 * T].reshape(T, 3, n_rows), axis=1)
+    pairs = [span_of[i] if kind in (0, 1) else (t_lo[i], t_hi[i]) for kind, i in zip(st.piece_kind, st.piece_index)]
+    lo = jnp.where(present[:, None], jnp.stack([p[0] for p in pairs]), 1)
+    hi = jnp.where(present[:, None], jnp.stack([p[1] for p in pairs]), 0)
+    return shade.Spans(*materialize((lo, hi)))
+
+
+def _loop_paint(spans, order, structure, width):
+    """:func:`jaxmocap.render.shade.paint` on spans in the pieces' static order."""
+    st = structure
+    m = shade.span_bits(spans.lo, spans.hi, width)
+    seg_cov = []
+    for pieces in st.segment_pieces:
+        c = m[pieces[0]]
+        for k in pieces[1:]:
+            c = c | m[k]
+        seg_cov.append(c)
+    vis_sorted, cover = shade._scan_paint(jnp.stack(seg_cov)[order.segments])
+    seg_vis = shade._unsort(vis_sorted, order.segments)
+    split = []
+    for s, pieces, intra in zip(st.split_segments, st.split_segment_pieces, order.intra):
+        v, _ = shade._scan_paint(m[np.array(pieces)][intra])
+        split.append(shade._unsort(v, intra) & seg_vis[s][None])
+    return shade.Painted(seg_vis, cover, tuple(split))
+
+
 def _with_loops(build):
     """``build()``'s function traced (and compiled) with the per-piece loops."""
     from jaxmocap.render import project
 
-    saved = shade.class_counts, project.paint_order
+    saved = shade.class_counts, project.paint_order, shade.hard_spans, shade.paint
     shade.class_counts, project.paint_order = _loop_class_counts, _loop_paint_order
+    shade.hard_spans, shade.paint = _loop_hard_spans, _loop_paint
     try:
         fn = build()
         fn()
         return fn
     finally:
-        shade.class_counts, project.paint_order = saved
+        shade.class_counts, project.paint_order, shade.hard_spans, shade.paint = saved
 
 
 def kernels(args) -> dict:

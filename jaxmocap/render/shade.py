@@ -68,8 +68,23 @@ def _fold(op, x, axis: int):
 
 
 class Spans(NamedTuple):
+    """Row spans of every piece, the pieces in the span order (:func:`span_order`)."""
+
     lo: jnp.ndarray  # (P, H) int32, empty rows have lo > hi
     hi: jnp.ndarray
+
+
+def span_order(structure: RenderStructure) -> np.ndarray:
+    """(P,) the row of each piece (static order) in :class:`Spans`: the groups that are
+    pieces in group order, then the triangles, as :func:`hard_spans` folds them.  Spans
+    kept in that order are one concatenation of the folds; put back in the pieces' order,
+    a slice per piece, they cost 77 more kernels to compile, about 1 s (30%) of the
+    evaluator's compile, and 14% of its time at one pose (``experiments/render_variants.py
+    --kernels``)."""
+    groups = sorted(structure.piece_groups)
+    row_of = {g: r for r, g in enumerate(groups)}
+    return np.array([row_of[i] if kind in (0, 1) else len(groups) + i
+                     for kind, i in zip(structure.piece_kind, structure.piece_index)], np.int32)
 
 
 def span_slot_index(structure: RenderStructure) -> np.ndarray:
@@ -81,45 +96,34 @@ def span_slot_index(structure: RenderStructure) -> np.ndarray:
 
 
 def hard_spans(slots: Slots, present, structure: RenderStructure, n_rows: int) -> Spans:
-    """Row spans of every piece, in the structure's static piece order."""
+    """Row spans of every piece, in the span order (:func:`span_order`); ``present`` (P,)
+    in the pieces' static order."""
     st = structure
     sel = span_slot_index(st)
     # materialize the per-edge coefficients: fused into the (edge, row) loop XLA would
     # recompute them (a 16-step long division among them) on every row
     prm = materialize(raster.edge_params(slots.a[sel], slots.b[sel], slots.valid[sel]))
     lo, hi = raster.edge_rows(prm, n_rows)  # (S', H)
-    groups = sorted(st.piece_groups)
-    span_of = {}
-    pos = 0
     # consecutive groups of one capacity reduce with one reshape
     runs = []
-    for g in groups:
+    for g in sorted(st.piece_groups):
         c = st.group_capacity[g]
         if runs and runs[-1][1] == c and runs[-1][0][-1] == g - 1:
             runs[-1][0].append(g)
         else:
             runs.append(([g], c))
-    for gs, c in runs:
-        n = len(gs) * c
-        l = _fold(jnp.minimum, lo[pos:pos + n].reshape(len(gs), c, n_rows), axis=1)
-        h = _fold(jnp.maximum, hi[pos:pos + n].reshape(len(gs), c, n_rows), axis=1)
-        for i, g in enumerate(gs):
-            span_of[(0, g)] = (l[i], h[i])
-        pos += n
+    runs = [(len(gs), c) for gs, c in runs]
     if len(st.tri_faces):
-        T = len(st.tri_faces)
-        t_lo = _fold(jnp.minimum, lo[pos:pos + 3 * T].reshape(T, 3, n_rows), axis=1)
-        t_hi = _fold(jnp.maximum, hi[pos:pos + 3 * T].reshape(T, 3, n_rows), axis=1)
-    los, his = [], []
-    for kind, index in zip(st.piece_kind, st.piece_index):
-        if kind in (0, 1):
-            l, h = span_of[(0, index)]
-        else:
-            l, h = t_lo[index], t_hi[index]
-        los.append(l)
-        his.append(h)
-    lo = jnp.where(present[:, None], jnp.stack(los), 1)
-    hi = jnp.where(present[:, None], jnp.stack(his), 0)
+        runs.append((len(st.tri_faces), 3))
+    los, his, pos = [], [], 0
+    for n, c in runs:
+        los.append(_fold(jnp.minimum, lo[pos:pos + n * c].reshape(n, c, n_rows), axis=1))
+        his.append(_fold(jnp.maximum, hi[pos:pos + n * c].reshape(n, c, n_rows), axis=1))
+        pos += n * c
+    row = span_order(st)
+    present_rows = present[np.argsort(row)]
+    lo = jnp.where(present_rows[:, None], jnp.concatenate(los), 1)
+    hi = jnp.where(present_rows[:, None], jnp.concatenate(his), 0)
     return Spans(*materialize((lo, hi)))
 
 
@@ -149,19 +153,20 @@ def paint(spans: Spans, order, structure: RenderStructure, width: int) -> Painte
     """Painter's algorithm in two levels: segments (each the union of its pieces) by the
     segment order, then the pieces inside each split segment by their own order."""
     st = structure
-    m = span_bits(spans.lo, spans.hi, width)  # (P, nw, H)
+    row = span_order(st)
+    m = span_bits(spans.lo, spans.hi, width)  # (P, nw, H), the span order
     seg_cov = []
     for pieces in st.segment_pieces:
-        c = m[pieces[0]]
+        c = m[row[pieces[0]]]
         for k in pieces[1:]:
-            c = c | m[k]
+            c = c | m[row[k]]
         seg_cov.append(c)
     seg_cov = jnp.stack(seg_cov)  # (S, nw, H)
     vis_sorted, cover = _scan_paint(seg_cov[order.segments])
     seg_vis = _unsort(vis_sorted, order.segments)
     split = []
     for s, pieces, intra in zip(st.split_segments, st.split_segment_pieces, order.intra):
-        mk = m[np.array(pieces)]
+        mk = m[row[np.array(pieces)]]
         v, _ = _scan_paint(mk[intra])
         split.append(_unsort(v, intra) & seg_vis[s][None])
     return Painted(seg_vis, cover, tuple(split))
