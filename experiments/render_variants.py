@@ -263,15 +263,8 @@ def _loop_hard_spans(slots, present, structure, n_rows):
     sel = shade.span_slot_index(st)
     prm = materialize(raster.edge_params(slots.a[sel], slots.b[sel], slots.valid[sel]))
     lo, hi = raster.edge_rows(prm, n_rows)
-    runs = []
-    for g in sorted(st.piece_groups):
-        c = st.group_capacity[g]
-        if runs and runs[-1][1] == c and runs[-1][0][-1] == g - 1:
-            runs[-1][0].append(g)
-        else:
-            runs.append(([g], c))
     span_of, pos = {}, 0
-    for gs, c in runs:
+    for gs, c in shade.group_runs(st):
         n = len(gs) * c
         lo_g = shade._fold(jnp.minimum, lo[pos:pos + n].reshape(len(gs), c, n_rows), axis=1)
         hi_g = shade._fold(jnp.maximum, hi[pos:pos + n].reshape(len(gs), c, n_rows), axis=1)

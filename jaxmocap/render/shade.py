@@ -95,6 +95,19 @@ def span_slot_index(structure: RenderStructure) -> np.ndarray:
     return np.concatenate(idx).astype(np.int32)
 
 
+def group_runs(structure: RenderStructure) -> list[tuple[list[int], int]]:
+    """The groups that are pieces as runs of consecutive groups of one capacity (group
+    ids, capacity): each run's slots reduce with one reshape."""
+    runs = []
+    for g in sorted(structure.piece_groups):
+        c = structure.group_capacity[g]
+        if runs and runs[-1][1] == c and runs[-1][0][-1] == g - 1:
+            runs[-1][0].append(g)
+        else:
+            runs.append(([g], c))
+    return runs
+
+
 def hard_spans(slots: Slots, present, structure: RenderStructure, n_rows: int) -> Spans:
     """Row spans of every piece, in the span order (:func:`span_order`); ``present`` (P,)
     in the pieces' static order."""
@@ -104,15 +117,7 @@ def hard_spans(slots: Slots, present, structure: RenderStructure, n_rows: int) -
     # recompute them (a 16-step long division among them) on every row
     prm = materialize(raster.edge_params(slots.a[sel], slots.b[sel], slots.valid[sel]))
     lo, hi = raster.edge_rows(prm, n_rows)  # (S', H)
-    # consecutive groups of one capacity reduce with one reshape
-    runs = []
-    for g in sorted(st.piece_groups):
-        c = st.group_capacity[g]
-        if runs and runs[-1][1] == c and runs[-1][0][-1] == g - 1:
-            runs[-1][0].append(g)
-        else:
-            runs.append(([g], c))
-    runs = [(len(gs), c) for gs, c in runs]
+    runs = [(len(gs), c) for gs, c in group_runs(st)]
     if len(st.tri_faces):
         runs.append((len(st.tri_faces), 3))
     los, his, pos = [], [], 0
