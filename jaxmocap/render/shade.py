@@ -78,9 +78,9 @@ def span_order(structure: RenderStructure) -> np.ndarray:
     """(P,) the row of each piece (static order) in :class:`Spans`: the groups that are
     pieces in group order, then the triangles, as :func:`hard_spans` folds them.  Spans
     kept in that order are one concatenation of the folds; put back in the pieces' order,
-    a slice per piece, they cost 77 more kernels to compile, about 1 s (30%) of the
-    evaluator's compile, and 14% of its time at one pose (``experiments/render_variants.py
-    --kernels``)."""
+    a slice per piece, the evaluator of one pose had 77 more kernels (383 against 306),
+    compiled in 3.8 s against 2.6 s and took 0.21 against 0.18 ms a call, the costs
+    bitwise the same (experiments/README.md, "Fewer kernels to compile")."""
     groups = sorted(structure.piece_groups)
     row_of = {g: r for r, g in enumerate(groups)}
     return np.array([row_of[i] if kind in (0, 1) else len(groups) + i
@@ -183,9 +183,9 @@ def class_counts(painted: Painted, obs_bits, structure: RenderStructure):
     One popcount over the whole segments' bits and one per split segment's pieces, summed
     into the classes by a static one-hot, not a popcount per piece: with the paint order's
     keys (:func:`jaxmocap.render.project.paint_order`) that is 300 fewer kernels for XLA
-    to compile, the evaluator compiled about 1 s (17%) sooner, the same costs and speed
-    (``experiments/render_variants.py --kernels``).  Not the pieces' bits stacked first:
-    that copy made a batch slower."""
+    to compile, the evaluator compiled about 1 s (17%) sooner, the same speed and the
+    same costs up to rounding (``experiments/render_variants.py --kernels``).  Not the
+    pieces' bits stacked first: that copy made a batch slower."""
     st = structure
     seg_class = np.array([st.piece_class[pieces[0]] - 1 for pieces in st.segment_pieces])
     whole = ~np.isin(np.arange(len(st.segment_pieces)), st.split_segments)  # its pieces count instead
