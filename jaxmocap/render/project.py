@@ -185,7 +185,6 @@ def paint_order(p: Projected, structure: RenderStructure) -> PaintOrder:
     seg_order = _rank_order(-segment_keys(p, st))  # far (large depth) first
     kind, index = np.array(st.piece_kind), np.array(st.piece_index)
     comp = np.where(kind == 1, index - st.n_segments, 0)  # component of a kind-1 piece
-    tri = np.where(kind == 2, index, 0)  # triangle of a kind-2 piece
     present = jnp.ones(len(kind), bool)
     piece_key = jnp.zeros(len(kind))  # inside a split segment: components first, far first
     if st.n_components:
@@ -195,8 +194,8 @@ def paint_order(p: Projected, structure: RenderStructure) -> PaintOrder:
         present = jnp.where(kind == 1, comp_present[comp], present)
         piece_key = jnp.where(kind == 1, -1e6 - comp_key[comp], piece_key)
     if len(st.tri_faces):
-        tri_faces = jnp.asarray(st.tri_faces)
-        present = jnp.where(kind == 2, p.front[tri_faces][tri], present)
-        piece_key = jnp.where(kind == 2, -p.face_depth[tri_faces][tri], piece_key)
+        face = np.asarray(st.tri_faces)[np.where(kind == 2, index, 0)]  # the face of a kind-2 piece
+        present = jnp.where(kind == 2, p.front[face], present)
+        piece_key = jnp.where(kind == 2, -p.face_depth[face], piece_key)
     intra = [_rank_order(piece_key[np.array(pieces)]) for pieces in st.split_segment_pieces]
     return PaintOrder(seg_order, tuple(intra), present)
