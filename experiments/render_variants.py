@@ -4,6 +4,7 @@
     python experiments/render_variants.py            # both tables, about 2 minutes on 2 cores
     python experiments/render_variants.py --stages   # where one evaluation's time goes, about 3 minutes
     python experiments/render_variants.py --kernels  # per-piece loops against one reduction, about 2 minutes
+    python experiments/render_variants.py --split    # the sleeves' plane split against band triangles, 2 minutes
 
 Each variant is traced under its own setting and the variants take turns for
 ``--rounds`` rounds, so that the drift of the machine's speed (up to 2x over tens of
@@ -27,10 +28,17 @@ Variants:
 before 2026-12-24 (kept here for timing only): the class counts as one popcount per
 visible piece, the segments' and components' painter's keys as one masked mean each, the
 pieces' presence and keys gathered one by one, the row spans put back in the pieces'
-static order a slice per piece.  Both give the same costs (the costs'
-largest difference is printed).  For each: the kernels (fusions) XLA compiles for one
+static order a slice per piece, both on the structure they were measured on (the faces
+along the sleeve borders pieces of their own, as before ``--split``'s change).  Both
+give the same costs (the costs' largest difference is printed).  For each: the kernels (fusions) XLA compiles for one
 pose, the compile time, the latency of one pose a trip and the evaluations per second of
 ``--poses`` poses.
+
+``--split`` times the structure as shipped, each upper arm its two sides split by the
+sleeve border's plane (:func:`jaxmocap.render.structure._plane_split`), beside the one
+of before, in which the 28 faces along the two borders were triangle pieces of their own
+(the same code otherwise); the same columns as ``--kernels``, and the costs' largest
+difference (the pixels along the borders).
 
 ``--stages`` instead times the hard evaluator cut after each of its stages (posing and
 projection, the silhouette slots, the paint order, the edge coefficients, the row spans,
@@ -315,15 +323,48 @@ def _with_loops(build):
         shade.class_counts, project.paint_order, shade.hard_spans, shade.paint = saved
 
 
+def _with_band_triangles(build):
+    """``build()``'s function traced (and compiled) on the structure of before the plane
+    split: the 28 faces along the sleeve borders pieces of their own."""
+    import jaxmocap.costs as costs_module
+    from jaxmocap.render.structure import _build
+
+    model = jm.default_model()
+    band = _build(model, band_triangles=True)
+    saved = costs_module.render_structure
+    costs_module.render_structure = lambda m: band if m.key == model.key else saved(m)
+    try:
+        fn = build()
+        fn()
+        return fn
+    finally:
+        costs_module.render_structure = saved
+
+
 def kernels(args) -> dict:
-    """``--kernels``: the evaluator as shipped against its per-piece loops."""
+    """``--kernels``: the evaluator against its per-piece loops, both on the structure they
+    were measured on (the sleeve borders' faces as pieces: ``_with_band_triangles``)."""
+    return _compare(args, {"as shipped": lambda b: _with_band_triangles(lambda: _shipped(b)),
+                           "per-piece loops": lambda b: _with_band_triangles(lambda: _with_loops(b))},
+                    "the structure with the sleeve borders' faces as pieces (both)")
+
+
+def split(args) -> dict:
+    """``--split``: each upper arm as its two sides split by the sleeve's plane (as
+    shipped) against the structure of before, the 28 faces along the borders pieces of
+    their own (the same code otherwise)."""
+    return _compare(args, {"plane split": _shipped, "band triangles": _with_band_triangles}, "as shipped")
+
+
+def _compare(args, variants: dict, structure: str) -> dict:
+    """Kernels, compile time, latency at one pose and rate at ``--poses`` poses of the
+    evaluator traced under each of ``variants`` (name -> trace), in alternation."""
     model, cam = jm.default_model(), jm.Camera.default()
     rng = np.random.default_rng(0)
     a, t = R.random_gesture_poses(rng, 1)
     labels = R.render_labels_reference(a[0], t[0], model=model, camera=cam)
     obs = prepare_observation(jm.observation_from_class_map(labels))
     A, T = (jnp.asarray(x, jnp.float32) for x in R.random_gesture_poses(rng, args.poses))
-    variants = {"as shipped": _shipped, "per-piece loops": _with_loops}
     info, lat, thr, costs = {}, {}, {}, {}
     for name, trace in variants.items():
         def compiled():
@@ -356,9 +397,10 @@ def kernels(args) -> dict:
 
     lat_ms = _alternate(lat, args.rounds, _slope)
     rates = _alternate(thr, args.rounds, rate)
-    diff = max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(costs["as shipped"], costs["per-piece loops"]))
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform}; 160x120, default mesh; {args.rounds} rounds, "
-          f"alternating; medians (ranges)\n")
+    first, second = list(variants)[:2]
+    diff = max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(costs[first], costs[second]))
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}; 160x120, default mesh, {structure}; "
+          f"{args.rounds} rounds, alternating; medians (ranges)\n")
     print(f"  {'':<16} {'kernels':>8} {'compile, s':>11} {'one pose a trip, ms':>26} "
           f"{f'{args.poses} poses, evals/s':>26}")
     for name in variants:
@@ -366,8 +408,9 @@ def kernels(args) -> dict:
         print(f"  {name:<16} {info[name][0]:>8d} {info[name][1]:>11.1f} "
               f"{statistics.median(v):>10.3f} ({min(v):.3f}-{max(v):.3f}) {statistics.median(r):>12.0f} "
               f"({min(r):.0f}-{max(r):.0f})")
-    ratio = statistics.median(np.array(lat_ms["as shipped"]) / np.array(lat_ms["per-piece loops"]))
-    print(f"\n  latency as shipped / per-piece loops (median of the paired ratios): {ratio:.2f}")
+    ratio = statistics.median(np.array(lat_ms[first]) / np.array(lat_ms[second]))
+    rate_ratio = statistics.median(np.array(rates[first]) / np.array(rates[second]))
+    print(f"\n  {first} / {second} (medians of the paired ratios): latency {ratio:.2f}, rate {rate_ratio:.2f}")
     print(f"  largest difference of the {args.poses} poses' F and D_C: {diff:.2e}")
     return dict(kernels={k: v[0] for k, v in info.items()}, compile_s={k: v[1] for k, v in info.items()},
                 latency_ms=lat_ms, throughput=rates, max_cost_difference=diff)
@@ -379,7 +422,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--poses", type=int, default=1000)
     ap.add_argument("--stages", action="store_true", help="the evaluator's time by stage (see the docstring)")
     ap.add_argument("--kernels", action="store_true", help="the per-piece loops against one reduction (docstring)")
+    ap.add_argument("--split", action="store_true", help="the sleeves split by their plane against band triangles")
     args = ap.parse_args(argv)
+    if args.split:
+        return split(args)
     if args.stages:
         return stages(args)
     if args.kernels:

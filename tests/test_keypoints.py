@@ -108,26 +108,30 @@ def ideal_obs():
 
 def test_registration_with_keypoints_recovers_an_arm_better_and_ignores_missed_ones(ideal_obs):
     # the silhouette of pose() and its true keypoints; the left arm starts off (elbow 35
-    # degrees more flexed, 8 and 22 px off in the image): the short registration brings it
-    # nearer with the keypoints than without; with every confidence 0 the result is the
-    # one without keypoints
+    # degrees more flexed, 8 and 22 px off in the image; or 30 degrees less flexed and the
+    # shoulder 20 degrees forward): the short registration brings it nearer with the
+    # keypoints than without, over the two starts; with every confidence 0 the result is
+    # the one without keypoints
     kp = true_keypoints(pose(), T0)
-    a0 = np.asarray(jm.clip_angles(pose() + jm.degrees(l_elbow_flexion=35, l_shoulder_abduct=-15)))
+    starts = [np.asarray(jm.clip_angles(pose() + jm.degrees(**d)))
+              for d in (dict(l_elbow_flexion=35, l_shoulder_abduct=-15),
+                        dict(l_elbow_flexion=-30, l_shoulder_flexion=20))]
     cfg = RegistrationConfig(region_iters=120, edge_iters=40, arm_proposals=0, pose_prior_weight=0.0,
                              keypoint_weight=1.0, keypoint_scale_px=8.0)
     run = jax.jit(lambda a, t, o: register_frame(a, t, o, model=MODEL, camera=CAM, cfg=cfg,
                                                  render_config=RenderConfig()))
-    plain = run(a0, T0, ideal_obs)
-    missed = run(a0, T0, ideal_obs.with_keypoints(kp * np.array([1.0, 1.0, 0.0], np.float32)))
-    keyed = run(a0, T0, ideal_obs.with_keypoints(kp))
 
     def arm_px(res):  # l_elbow, l_wrist
         k = model_keypoints_px(jnp.concatenate([res.angles, res.translation]), CAM, None, MODEL.proportions)
         return float(np.linalg.norm(np.asarray(k)[1:3] - kp[1:3, :2], axis=-1).mean())
 
-    np.testing.assert_allclose(np.asarray(missed.angles), np.asarray(plain.angles), atol=1e-5)
-    assert arm_px(plain) > 2.5  # from 15 px
-    assert arm_px(keyed) < 0.7 * arm_px(plain), (arm_px(plain), arm_px(keyed))
+    plain = [run(a0, T0, ideal_obs) for a0 in starts]
+    keyed = [run(a0, T0, ideal_obs.with_keypoints(kp)) for a0 in starts]
+    missed = run(starts[0], T0, ideal_obs.with_keypoints(kp * np.array([1.0, 1.0, 0.0], np.float32)))
+    np.testing.assert_allclose(np.asarray(missed.angles), np.asarray(plain[0].angles), atol=1e-5)
+    p_px, k_px = [arm_px(r) for r in plain], [arm_px(r) for r in keyed]
+    assert min(p_px) > 2.5  # from 15 px and more
+    assert sum(k_px) < 0.7 * sum(p_px) and all(k < p for k, p in zip(k_px, p_px)), (p_px, k_px)
 
 
 def test_load_keypoints_reads_both_forms_and_names_what_is_wrong(tmp_path):

@@ -41,12 +41,20 @@ def test_structure_splits_the_sleeve():
         st = render_structure(BodyModel.build(config=MeshConfig(triangles_per_segment=tps)))
         # two upper arms split, every other segment whole
         assert st.split_segments == (2, 5)
+        # the sleeve border lies on a ring of the capsule: each arm is its two sides, whole
+        assert len(st.tri_faces) == 0 and st.n_pieces == 10
         for s, pieces in zip(st.split_segments, st.split_segment_pieces):
             kinds = [st.piece_kind[k] for k in pieces]
-            assert kinds.count(1) == 2  # the two caps
+            assert kinds == [1, 1]  # the two sides
             classes = {st.piece_class[k] for k in pieces}
             assert classes == {jm.ARMS, jm.CLOTHES}
         assert all(len(st.segment_pieces[s]) == 1 for s in range(8) if s not in st.split_segments)
+    # a border that zigzags across a band's quads (the threshold between the centroids of
+    # a quad's two triangles): the faces along it are triangle pieces, the rest two caps
+    st = render_structure(BodyModel.build(config=MeshConfig(sleeve_fraction=0.85)))
+    assert st.split_segments == (2, 5) and len(st.tri_faces) > 0
+    for pieces in st.split_segment_pieces:
+        assert [st.piece_kind[k] for k in pieces].count(1) == 2
     # no sleeve -> no split
     st = render_structure(BodyModel.build(config=MeshConfig(sleeve_fraction=0.0)))
     assert st.split_segments == () and st.n_pieces == 8
@@ -110,6 +118,32 @@ def test_hard_label_maps_agree_with_reference(setup):
     assert np.median(agree) >= 0.999, agree
     # occluding edges: the same pixels but a few per pose
     assert np.median(edge_agree) >= 0.95, edge_agree
+
+
+def test_both_splits_of_the_sleeve_agree_with_reference():
+    """The plane split (each upper arm its two sides) and the faces along the border as
+    pieces of their own both agree with the reference, on the default mesh (the latter
+    forced) and on a mesh whose border zigzags (where it is the only one)."""
+    from jaxmocap.render import renderer, shade
+    from jaxmocap.render.structure import _build
+
+    cam = jm.Camera.default()
+    rng = np.random.default_rng(4)
+    a, t = sample_poses(rng, 12)
+    cases = []
+    for config, band in ((MeshConfig(), False), (MeshConfig(), True), (MeshConfig(sleeve_fraction=0.85), False)):
+        model = BodyModel.build(config=config)
+        st = _build(model, band_triangles=band)
+        assert (len(st.tri_faces) > 0) == (band or config.sleeve_fraction == 0.85)
+        f = jax.jit(lambda a, t, st=st, model=model: shade.label_map(
+            renderer.hard_frame(a, t, None, model=model, camera=cam, structure=st).painted, st, cam.width))
+        wrong = [int((np.asarray(f(jnp.asarray(a[i], jnp.float32), jnp.asarray(t[i], jnp.float32)))
+                      != R.render_labels_reference(a[i], t[i], model=model, camera=cam)).sum()) for i in range(len(a))]
+        assert max(wrong) <= 0.01 * cam.width * cam.height and np.median(wrong) <= 20, (config, band, wrong)
+        cases.append(wrong)
+    # the two splits of the default mesh differ only along the sleeve border
+    plane, band = cases[0], cases[1]
+    assert all(abs(p - b) <= 10 for p, b in zip(plane, band)), (plane, band)
 
 
 def test_hard_costs_agree_with_reference(setup):

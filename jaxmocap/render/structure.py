@@ -6,11 +6,14 @@ class whose projection is filled row by row from their outline edges:
 * a segment whose faces all have one class (chest, head, forearms, hands) is one piece:
   the segment is a convex mesh, so its projection is the convex polygon bounded by its
   *silhouette edges* (mesh edges between a front- and a back-facing triangle);
-* a segment with several classes (the upper arm with its short sleeve) is split: every
-  triangle next to a class change (the capsule's band, whose quads the sleeve threshold
-  cuts along their diagonals) is a triangle piece of its own, and the rest of the faces,
-  grouped in connected same-class *components* (the two caps), become convex pieces
-  closed by the planar ring polygon along their border.
+* a segment with several classes (the upper arm with its short sleeve) is split into
+  connected same-class *components*, each a convex piece closed by the planar polygon
+  along its border.  Where one planar loop separates the classes (the sleeve border on
+  a ring of the capsule, the default mesh) the two components are all of the faces;
+  otherwise (a border that zigzags across the quads of a band) every triangle next to a
+  class change is a triangle piece of its own and the rest of the faces form the
+  components.  Either way the pieces of a split segment are painted by their depth keys
+  (:func:`jaxmocap.render.project.paint_order`).
 
 Outline edges come in *groups* whose silhouette is extracted per pose and compacted
 into a fixed number of slots: one group per segment (its silhouette, which also gives the
@@ -230,7 +233,41 @@ def _structure_of(key) -> RenderStructure:
         return _build(model_of(key))
 
 
-def _build(model: BodyModel) -> RenderStructure:
+def _plane_split(face_ids, faces, cls, v, edge_v, edge_f):
+    """The faces of a convex segment as its two same-class components, when the class
+    border is one planar loop (the sleeve border on a ring of the capsule): each side of
+    a convex mesh cut by a plane is convex, closed by the loop's polygon, so no face
+    needs to be a piece of its own.  None when the border is anything else."""
+    comps = _components(face_ids, faces, cls, edge_v, edge_f)
+    if len(comps) != 2:
+        return None
+    try:
+        loops = [_boundary_loop(c, faces) for c in comps]
+    except NotImplementedError:
+        return None
+    if len(loops[0]) < 3 or sorted(loops[0].tolist()) != sorted(loops[1].tolist()):
+        return None
+    ring = v[loops[0]]
+    normal = _newell(ring)
+    size = np.linalg.norm(normal)
+    if size == 0.0:
+        return None
+    normal = normal / size
+    centre = ring.mean(0)
+    tol = 1e-4 * max(1.0, float(np.ptp(v[np.unique(faces[face_ids])], axis=0).max()))
+    if np.abs((ring - centre) @ normal).max() > tol:
+        return None
+    for c in comps:  # each component wholly on one side of the plane (convex when closed)
+        d = (v[np.unique(faces[c])] - centre) @ normal
+        if d.min() < -tol and d.max() > tol:
+            return None
+    return comps
+
+
+def _build(model: BodyModel, *, band_triangles: bool = False) -> RenderStructure:
+    """The structure of ``model``; ``band_triangles`` makes the faces along every class
+    border pieces of their own even where one plane splits the segment (the structure of
+    before 2026-12-24, kept for ``experiments/render_variants.py --split`` to time)."""
     faces = np.asarray(model.faces, dtype=np.int64)
     fseg = np.asarray(model.face_segment)
     fcls = np.asarray(model.face_class)
@@ -269,10 +306,14 @@ def _build(model: BodyModel) -> RenderStructure:
             pieces.append((0, s, s, int(classes[0])))
             continue
         es = np.flatnonzero(eseg == s)
-        change = es[fcls[edge_f[es, 0]] != fcls[edge_f[es, 1]]]
-        boundary = np.unique(edge_f[change].ravel())
-        rest = np.setdiff1d(np.arange(f0, f1), boundary)
-        comps = _components(rest, faces, fcls, edge_v[es], edge_f[es])
+        comps = None if band_triangles else _plane_split(np.arange(f0, f1), faces, fcls, v, edge_v[es], edge_f[es])
+        if comps is None:  # the class border is not one planar loop: the faces along it are pieces
+            change = es[fcls[edge_f[es, 0]] != fcls[edge_f[es, 1]]]
+            boundary = np.unique(edge_f[change].ravel())
+            rest = np.setdiff1d(np.arange(f0, f1), boundary)
+            comps = _components(rest, faces, fcls, edge_v[es], edge_f[es])
+        else:
+            boundary = np.zeros(0, np.int64)
         if len(comps) > 4:
             raise NotImplementedError(f"segment {SEGMENT_NAMES[s]}: too many class components ({len(comps)})")
         for comp in comps:

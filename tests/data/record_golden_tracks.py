@@ -7,8 +7,12 @@ trackers became init/step objects (commit 34e6c39), on the first frames of the
 ``RegistrationConfig(pose_prior_weight=0)``):
 the single-hypothesis registration (40 region + 20 edge iterations) from the true first
 pose and from a calibrated first frame, and the particle filter (48 particles) from the
-true first pose.  Rerun only when a change of the trackers' results is intended, and
-say so in the commit.
+true first pose.  The step loop reproduced them to the tests' tolerances; they were
+recorded again with it (this script, unchanged) when the renderer's structure changed
+on 2026-12-24 (each upper arm rasterized as its two sides split by the sleeve border's
+plane, not with the 14 faces along each border as pieces of their own: a few pixels at
+the border differ, and the simplex's path with them).  Rerun only when a change of the
+trackers' results is intended, and say so in the commit.
 
     python tests/data/record_golden_tracks.py
 """
