@@ -48,3 +48,13 @@ def test_bench_tracker_times_both_trackers(tmp_path):
         assert t["frames_timed"] == 4 and t["fps"] == pytest.approx(1e3 / t["median_ms"])
         assert 0 < t["root_relative_mm"] < 400
     assert json.loads(out.read_text())["trackers"].keys() == {"registration", "particle"}
+
+
+def test_render_variants_split_times_both_structures():
+    import render_variants
+
+    r = render_variants.main(["--split", "--rounds", "1", "--poses", "64"])
+    assert set(r["kernels"]) == {"plane split", "band triangles"}
+    assert r["kernels"]["plane split"] < r["kernels"]["band triangles"]  # fewer pieces, fewer kernels
+    assert all(len(v) == 1 and v[0] > 0 for v in r["throughput"].values())
+    assert 0 < r["max_cost_difference"] < 0.5  # a few border pixels: F and D_C differ, a little
