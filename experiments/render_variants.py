@@ -51,8 +51,10 @@ scalar so that nothing is left out, at one pose a trip and per pose in a batch o
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import time
+from unittest import mock
 
 import jax
 import jax.numpy as jnp
@@ -93,15 +95,20 @@ SPANS = {"as shipped": _EDGE_ROWS, "spans materialized": _materialized_rows,
          "no x-major run test": _rows_without_run_test}
 
 
-def _traced(rows_fn, build):
-    """``build()``'s function, traced (and compiled) with ``rows_fn`` as the span kernel."""
-    shade.raster.edge_rows = rows_fn
-    try:
+def _trace_under(build, patches=()):
+    """``build()``'s function, traced (and compiled: it is run once) with each
+    ``(module, name, value)`` of ``patches`` in place, and restored after."""
+    with contextlib.ExitStack() as stack:
+        for module, name, value in patches:
+            stack.enter_context(mock.patch.object(module, name, value))
         fn = build()
         fn()
         return fn
-    finally:
-        shade.raster.edge_rows = _EDGE_ROWS
+
+
+def _traced(rows_fn, build):
+    """``build()``'s function, traced (and compiled) with ``rows_fn`` as the span kernel."""
+    return _trace_under(build, [(shade.raster, "edge_rows", rows_fn)])
 
 
 def _alternate(fns: dict, rounds: int, measure) -> dict:
@@ -259,12 +266,6 @@ def _loop_paint_order(p, structure):
     return project.PaintOrder(seg_order, tuple(intra), jnp.stack(present))
 
 
-def _shipped(build):
-    fn = build()
-    fn()
-    return fn
-
-
 def _loop_hard_spans(slots, present, structure, n_rows):
     """The row spans put back in the pieces' static order, a slice per piece."""
     st = structure
@@ -308,44 +309,31 @@ def _loop_paint(spans, order, structure, width):
     return shade.Painted(seg_vis, cover, tuple(split))
 
 
-def _with_loops(build):
-    """``build()``'s function traced (and compiled) with the per-piece loops."""
+def _loop_patches():
+    """The per-piece loops in place of the shipped class counts, paint order, spans and painter."""
     from jaxmocap.render import project
 
-    saved = shade.class_counts, project.paint_order, shade.hard_spans, shade.paint
-    shade.class_counts, project.paint_order = _loop_class_counts, _loop_paint_order
-    shade.hard_spans, shade.paint = _loop_hard_spans, _loop_paint
-    try:
-        fn = build()
-        fn()
-        return fn
-    finally:
-        shade.class_counts, project.paint_order, shade.hard_spans, shade.paint = saved
+    return [(shade, "class_counts", _loop_class_counts), (project, "paint_order", _loop_paint_order),
+            (shade, "hard_spans", _loop_hard_spans), (shade, "paint", _loop_paint)]
 
 
-def _with_band_triangles(build):
-    """``build()``'s function traced (and compiled) on the structure of before the plane
-    split: the 28 faces along the sleeve borders pieces of their own."""
+def _band_triangle_patches():
+    """The structure of before the plane split in place of the default model's: the 28
+    faces along the sleeve borders pieces of their own."""
     import jaxmocap.costs as costs_module
     from jaxmocap.render.structure import _build
 
     model = jm.default_model()
     band = _build(model, band_triangles=True)
-    saved = costs_module.render_structure
-    costs_module.render_structure = lambda m: band if m.key == model.key else saved(m)
-    try:
-        fn = build()
-        fn()
-        return fn
-    finally:
-        costs_module.render_structure = saved
+    shipped = costs_module.render_structure
+    return [(costs_module, "render_structure", lambda m: band if m.key == model.key else shipped(m))]
 
 
 def kernels(args) -> dict:
     """``--kernels``: the evaluator against its per-piece loops, both on the structure they
-    were measured on (the sleeve borders' faces as pieces: ``_with_band_triangles``)."""
-    return _compare(args, {"as shipped": lambda b: _with_band_triangles(lambda: _shipped(b)),
-                           "per-piece loops": lambda b: _with_band_triangles(lambda: _with_loops(b))},
+    were measured on (the sleeve borders' faces as pieces: ``_band_triangle_patches``)."""
+    band = _band_triangle_patches()
+    return _compare(args, {"as shipped": band, "per-piece loops": band + _loop_patches()},
                     "the structure with the sleeve borders' faces as pieces (both)")
 
 
@@ -353,12 +341,13 @@ def split(args) -> dict:
     """``--split``: each upper arm as its two sides split by the sleeve's plane (as
     shipped) against the structure of before, the 28 faces along the borders pieces of
     their own (the same code otherwise)."""
-    return _compare(args, {"plane split": _shipped, "band triangles": _with_band_triangles}, "as shipped")
+    return _compare(args, {"plane split": [], "band triangles": _band_triangle_patches()}, "as shipped")
 
 
 def _compare(args, variants: dict, structure: str) -> dict:
     """Kernels, compile time, latency at one pose and rate at ``--poses`` poses of the
-    evaluator traced under each of ``variants`` (name -> trace), in alternation."""
+    evaluator traced under each of ``variants`` (name -> patches, see ``_trace_under``),
+    in alternation."""
     model, cam = jm.default_model(), jm.Camera.default()
     rng = np.random.default_rng(0)
     a, t = R.random_gesture_poses(rng, 1)
@@ -366,7 +355,10 @@ def _compare(args, variants: dict, structure: str) -> dict:
     obs = prepare_observation(jm.observation_from_class_map(labels))
     A, T = (jnp.asarray(x, jnp.float32) for x in R.random_gesture_poses(rng, args.poses))
     info, lat, thr, costs = {}, {}, {}, {}
-    for name, trace in variants.items():
+    for name, patches in variants.items():
+        def trace(build, patches=patches):
+            return _trace_under(build, patches)
+
         def compiled():
             f = jax.jit(lambda a, t: evaluate_prepared(a, t, obs, model=model, camera=cam))
             t0 = time.perf_counter()

@@ -12,18 +12,18 @@ commit.
     python tests/data/record_golden_calibration.py
 """
 
+import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 import jaxmocap as jm
-from jaxmocap.calibrate import CalibrationConfig, DepthSearchConfig, PoseAlignConfig, SimplexShapeSearch, calibrate
+from jaxmocap.calibrate import calibrate
 from jaxmocap.synth import make_sequence
 
-QUICK = CalibrationConfig(depth=DepthSearchConfig(depth_steps=23),
-                          align=PoseAlignConfig(iters=40, restart_factors=(1.0,)),
-                          shape=SimplexShapeSearch(iters=40, restart_factors=(1.0,)))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from test_calibrate import QUICK  # noqa: E402  (the settings the test compares with)
 
 
 def main():
