@@ -5,6 +5,7 @@
     python experiments/render_variants.py --stages   # where one evaluation's time goes, about 3 minutes
     python experiments/render_variants.py --kernels  # per-piece loops against one reduction, about 2 minutes
     python experiments/render_variants.py --split    # the sleeves' plane split against band triangles, 2 minutes
+    python experiments/render_variants.py --spans    # half-plane spans against the exact rule, 3 minutes
 
 Each variant is traced under its own setting and the variants take turns for
 ``--rounds`` rounds, so that the drift of the machine's speed (up to 2x over tens of
@@ -13,7 +14,7 @@ the rounds.  Latency: ms per evaluation of one pose inside a ``fori_loop`` (the 
 between 20 and 220 trips, as a simplex trip sees it).  Throughput: evaluations per second
 of 1,000 poses (``evaluate_prepared`` under ``jit``).
 
-Variants:
+Variants (of the exact span rule, which the default mesh used until the half-planes):
 
 * ``vmap+map`` / ``one pose``: a batch of one rendered as the evaluator renders every
   batch (``vmap`` inside a one-trip ``lax.map``) or as a lone pose (neither);
@@ -37,8 +38,16 @@ pose, the compile time, the latency of one pose a trip and the evaluations per s
 ``--split`` times the structure as shipped, each upper arm its two sides split by the
 sleeve border's plane (:func:`jaxmocap.render.structure._plane_split`), beside the one
 of before, in which the 28 faces along the two borders were triangle pieces of their own
-(the same code otherwise); the same columns as ``--kernels``, and the costs' largest
-difference (the pixels along the borders).
+(the same code otherwise, the exact span rule on both: the half-planes need convex
+pieces); the same columns as ``--kernels``, and the costs' largest difference (the pixels
+along the borders).
+
+``--spans`` times the row spans as shipped on the default mesh, from half-planes
+(:func:`jaxmocap.render.raster.half_planes`), beside the exact rule they replaced there
+(:func:`jaxmocap.render.raster.edge_rows`, still the rule for pieces that are not convex),
+the same columns, and their exactness on ``--poses`` random gestures: the share of
+the pieces' rows whose span differs and by how much, and the label maps' pixels that
+differ from the per-triangle reference (its first 200 poses).
 
 ``--stages`` instead times the hard evaluator cut after each of its stages (posing and
 projection, the silhouette slots, the paint order, the edge coefficients, the row spans,
@@ -52,6 +61,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import statistics
 import time
 from unittest import mock
@@ -67,6 +77,8 @@ from jaxmocap.render import reference as R
 from jaxmocap.render.fusion import materialize
 
 _EDGE_ROWS = raster.edge_rows
+_HARD_SPANS = shade.hard_spans
+_EXACT = [(shade, "hard_spans", functools.partial(_HARD_SPANS, exact=True))]  # the exact rule on every structure
 
 
 def _materialized_rows(p, n_rows):
@@ -107,8 +119,9 @@ def _trace_under(build, patches=()):
 
 
 def _traced(rows_fn, build):
-    """``build()``'s function, traced (and compiled) with ``rows_fn`` as the span kernel."""
-    return _trace_under(build, [(shade.raster, "edge_rows", rows_fn)])
+    """``build()``'s function, traced (and compiled) with the exact rule's spans and
+    ``rows_fn`` as its (edge, row) kernel."""
+    return _trace_under(build, _EXACT + [(shade.raster, "edge_rows", rows_fn)])
 
 
 def _alternate(fns: dict, rounds: int, measure) -> dict:
@@ -148,7 +161,8 @@ def _stage(k: int, a, t, obs, model, cam, st, rc):
     if k == 2:
         return total(slots) + total(order)
     sel = shade.span_slot_index(st)
-    prm = materialize(raster.edge_params(slots.a[sel], slots.b[sel], slots.valid[sel]))
+    coef = raster.edge_params if len(st.tri_faces) else raster.half_planes
+    prm = materialize(coef(slots.a[sel], slots.b[sel], slots.valid[sel]))
     if k == 3:
         return total(prm) + total(order)
     spans = shade.hard_spans(slots, order.present, st, cam.height)
@@ -341,7 +355,56 @@ def split(args) -> dict:
     """``--split``: each upper arm as its two sides split by the sleeve's plane (as
     shipped) against the structure of before, the 28 faces along the borders pieces of
     their own (the same code otherwise)."""
-    return _compare(args, {"plane split": [], "band triangles": _band_triangle_patches()}, "as shipped")
+    return _compare(args, {"plane split": _EXACT, "band triangles": _EXACT + _band_triangle_patches()},
+                    "the exact span rule on both")
+
+
+def spans(args) -> dict:
+    """``--spans``: the half-plane spans (as shipped) against the exact rule, speed and exactness."""
+    from jaxmocap.render import project, renderer
+    from jaxmocap.render.structure import render_structure
+
+    out = _compare(args, {"half-planes": [], "exact rule": _EXACT}, "as shipped")
+    model, cam = jm.default_model(), jm.Camera.default()
+    st = render_structure(model)
+    A, T = (jnp.asarray(x, jnp.float32) for x in R.random_gesture_poses(np.random.default_rng(1), args.poses))
+
+    def both(a, t):
+        p = project.project(a, t, model=model, camera=cam, structure=st)
+        slots, order = project.silhouette_slots(p, st), project.paint_order(p, st)
+        exact = _HARD_SPANS(slots, order.present, st, cam.height, exact=True)
+        half = _HARD_SPANS(slots, order.present, st, cam.height)
+        return exact.lo, exact.hi, half.lo, half.hi
+
+    lo_e, hi_e, lo_h, hi_h = (np.asarray(x) for x in jax.jit(jax.vmap(both))(A, T))
+    W = cam.width
+    lo_e, hi_e, lo_h, hi_h = np.maximum(lo_e, 0), np.minimum(hi_e, W - 1), np.maximum(lo_h, 0), np.minimum(hi_h, W - 1)
+    on_e, on_h = lo_e <= hi_e, lo_h <= hi_h
+    both_on = on_e & on_h
+    d_lo, d_hi = (lo_h - lo_e)[both_on], (hi_h - hi_e)[both_on]
+    rows_differ = float(np.mean((d_lo != 0) | (d_hi != 0)))
+    narrower = float(np.mean((d_lo > 0) | (d_hi < 0)))
+    largest = int(max(np.abs(d_lo).max(), np.abs(d_hi).max()))
+    n_ref = min(200, args.poses)
+    ref = [R.render_labels_reference(np.asarray(A[i]), np.asarray(T[i]), model=model, camera=cam) for i in range(n_ref)]
+    def labels():
+        f = jax.jit(jax.vmap(lambda a, t: renderer.hard_label_map(
+            renderer.hard_frame(a, t, None, model=model, camera=cam, structure=st), st, W)))
+        return lambda: np.asarray(f(A[:n_ref], T[:n_ref]))
+
+    wrong = {}
+    for name, patches in (("half-planes", []), ("exact rule", _EXACT)):
+        lab = _trace_under(labels, patches)()
+        wrong[name] = [int((lab[i] != ref[i]).sum()) for i in range(n_ref)]
+    print(f"\n  exactness, {args.poses} random gestures: {both_on.sum()} piece rows covered by both, "
+          f"{int((on_e & ~on_h).sum())} by the exact rule only, {int((on_h & ~on_e).sum())} by the half-planes only; "
+          f"spans differing on {100 * rows_differ:.2f}% of the rows ({100 * narrower:.2f}% narrower), by at most "
+          f"{largest} px")
+    for name, w in wrong.items():
+        print(f"  {name}: label-map pixels differing from the per-triangle reference, {n_ref} poses: mean "
+              f"{np.mean(w):.2f}, median {np.median(w):.0f}, max {max(w)}")
+    out.update(rows_differ=rows_differ, rows_narrower=narrower, largest_px=largest, reference_wrong_px=wrong)
+    return out
 
 
 def _compare(args, variants: dict, structure: str) -> dict:
@@ -415,9 +478,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--stages", action="store_true", help="the evaluator's time by stage (see the docstring)")
     ap.add_argument("--kernels", action="store_true", help="the per-piece loops against one reduction (docstring)")
     ap.add_argument("--split", action="store_true", help="the sleeves split by their plane against band triangles")
+    ap.add_argument("--spans", action="store_true", help="half-plane spans against the exact rule (docstring)")
     args = ap.parse_args(argv)
     if args.split:
         return split(args)
+    if args.spans:
+        return spans(args)
     if args.stages:
         return stages(args)
     if args.kernels:

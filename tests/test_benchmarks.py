@@ -5,6 +5,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import jaxmocap as jm
@@ -58,3 +59,16 @@ def test_render_variants_split_times_both_structures():
     assert r["kernels"]["plane split"] < r["kernels"]["band triangles"]  # fewer pieces, fewer kernels
     assert all(len(v) == 1 and v[0] > 0 for v in r["throughput"].values())
     assert 0 < r["max_cost_difference"] < 0.5  # a few border pixels: F and D_C differ, a little
+
+
+def test_render_variants_spans_times_and_checks_both_rules():
+    import render_variants
+
+    r = render_variants.main(["--spans", "--rounds", "1", "--poses", "64"])
+    assert set(r["kernels"]) == {"half-planes", "exact rule"}
+    assert all(len(v) == 1 and v[0] > 0 for v in r["throughput"].values())
+    assert 0 < r["max_cost_difference"] < 0.5  # a pixel off on a few rows: F and D_C differ, a little
+    assert r["largest_px"] == 1 and 0 < r["rows_differ"] < 0.05
+    wrong = r["reference_wrong_px"]
+    assert set(wrong) == {"half-planes", "exact rule"} and all(len(w) == 64 for w in wrong.values())
+    assert np.median(wrong["half-planes"]) <= 20

@@ -492,7 +492,7 @@ def test_the_calibration_is_the_one_recorded_before_it_became_a_pipeline(quick):
     # single-module calibration of commit 34e6c39 (CalibrationConfig(depth_steps=23,
     # pose_iters=40, shape_iters=40, restart_factors=(1.0,)) in its flat layout), which
     # the pipeline reproduced exactly; recorded again by record_golden_calibration.py
-    # when the renderer's structure changed (tests/data/README.md)
+    # when the renderer's structure and its spans changed (tests/data/README.md)
     g = np.load(Path(__file__).parent / "data" / "golden_calibration.npz")
     _, _, (shape, (a, t), report), _ = quick
     np.testing.assert_allclose(shape, g["shape"], atol=1e-6)

@@ -120,30 +120,75 @@ def test_hard_label_maps_agree_with_reference(setup):
     assert np.median(edge_agree) >= 0.95, edge_agree
 
 
-def test_both_splits_of_the_sleeve_agree_with_reference():
+def test_both_splits_of_the_sleeve_agree_with_reference(monkeypatch):
     """The plane split (each upper arm its two sides) and the faces along the border as
     pieces of their own both agree with the reference, on the default mesh (the latter
     forced) and on a mesh whose border zigzags (where it is the only one)."""
+    import functools
+
     from jaxmocap.render import renderer, shade
     from jaxmocap.render.structure import _build
 
     cam = jm.Camera.default()
     rng = np.random.default_rng(4)
     a, t = sample_poses(rng, 12)
-    cases = []
-    for config, band in ((MeshConfig(), False), (MeshConfig(), True), (MeshConfig(sleeve_fraction=0.85), False)):
+    hard_spans = shade.hard_spans
+
+    def wrong_pixels(config, band, exact):
         model = BodyModel.build(config=config)
         st = _build(model, band_triangles=band)
         assert (len(st.tri_faces) > 0) == (band or config.sleeve_fraction == 0.85)
-        f = jax.jit(lambda a, t, st=st, model=model: shade.label_map(
+        monkeypatch.setattr(shade, "hard_spans", functools.partial(hard_spans, exact=exact))
+        f = jax.jit(lambda a, t: shade.label_map(
             renderer.hard_frame(a, t, None, model=model, camera=cam, structure=st).painted, st, cam.width))
-        wrong = [int((np.asarray(f(jnp.asarray(a[i], jnp.float32), jnp.asarray(t[i], jnp.float32)))
-                      != R.render_labels_reference(a[i], t[i], model=model, camera=cam)).sum()) for i in range(len(a))]
-        assert max(wrong) <= 0.01 * cam.width * cam.height and np.median(wrong) <= 20, (config, band, wrong)
-        cases.append(wrong)
-    # the two splits of the default mesh differ only along the sleeve border
-    plane, band = cases[0], cases[1]
+        return [int((np.asarray(f(jnp.asarray(a[i], jnp.float32), jnp.asarray(t[i], jnp.float32)))
+                     != R.render_labels_reference(a[i], t[i], model=model, camera=cam)).sum()) for i in range(len(a))]
+
+    cases = {}
+    for config, band, exact in ((MeshConfig(), False, False), (MeshConfig(), False, True), (MeshConfig(), True, False),
+                                (MeshConfig(sleeve_fraction=0.85), False, False)):
+        wrong = wrong_pixels(config, band, exact)
+        assert max(wrong) <= 0.01 * cam.width * cam.height and np.median(wrong) <= 20, (config, band, exact, wrong)
+        cases[band, exact] = wrong
+    # by one span rule, the two splits of the default mesh differ only along the sleeve border
+    plane, band = cases[False, True], cases[True, False]
     assert all(abs(p - b) <= 10 for p, b in zip(plane, band)), (plane, band)
+
+
+def test_half_plane_spans_agree_with_the_exact_rule():
+    """The default mesh's spans from half-planes against the exact OpenCV rule, on random
+    gestures and on poses anywhere in Table 2-1 farther and nearer: no span end more than a
+    pixel off, few rows off at all, and about no row covered by one rule only."""
+    from jaxmocap.render import project, shade
+
+    model, cam = jm.default_model(), jm.Camera.default()
+    st = render_structure(model)
+    assert not len(st.tri_faces)  # convex pieces: the half-planes are the default mesh's rule
+    rng = np.random.default_rng(5)
+    a, t = sample_poses(rng, 150)
+    wide_a = rng.uniform(jm.ANGLE_MIN_RAD, jm.ANGLE_MAX_RAD, (150, 20))
+    wide_t = t + rng.normal(0.0, 300.0, t.shape)
+    a, t = np.concatenate([a, wide_a]).astype(np.float32), np.concatenate([t, wide_t]).astype(np.float32)
+
+    @jax.jit
+    @jax.vmap
+    def both(a, t):
+        p = project.project(a, t, model=model, camera=cam, structure=st)
+        slots, order = project.silhouette_slots(p, st), project.paint_order(p, st)
+        s_exact = shade.hard_spans(slots, order.present, st, cam.height, exact=True)
+        s_half = shade.hard_spans(slots, order.present, st, cam.height)
+        return s_exact.lo, s_exact.hi, s_half.lo, s_half.hi
+
+    lo_e, hi_e, lo_h, hi_h = (np.asarray(x) for x in both(a, t))
+    W = cam.width
+    lo_e, hi_e, lo_h, hi_h = np.maximum(lo_e, 0), np.minimum(hi_e, W - 1), np.maximum(lo_h, 0), np.minimum(hi_h, W - 1)
+    on_e, on_h = lo_e <= hi_e, lo_h <= hi_h
+    on = on_e & on_h
+    assert on.sum() > 10_000
+    assert (on_e != on_h).sum() <= 0.002 * on.sum(), ((on_e & ~on_h).sum(), (on_h & ~on_e).sum())
+    d_lo, d_hi = (lo_h - lo_e)[on], (hi_h - hi_e)[on]
+    assert np.abs(d_lo).max() <= 1 and np.abs(d_hi).max() <= 1
+    assert np.mean((d_lo != 0) | (d_hi != 0)) <= 0.07
 
 
 def test_hard_costs_agree_with_reference(setup):

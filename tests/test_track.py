@@ -162,7 +162,7 @@ def test_the_step_loop_gives_the_tracks_recorded_before_it(tracked, pf_tracked):
     # tests/data/golden_tracks.npz: recorded by tests/data/record_golden_tracks.py with the
     # per-frame loop track() had before the trackers became init/step objects (and its
     # front end: THESIS_FRONTEND), which the step loop reproduced; recorded again with the
-    # step loop when the renderer's structure changed (tests/data/README.md)
+    # step loop when the renderer's structure and its spans changed (tests/data/README.md)
     _same_as_golden(tracked, "registration")
     _same_as_golden(pf_tracked, "particle_filter")
 

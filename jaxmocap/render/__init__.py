@@ -4,8 +4,9 @@ Pipeline (one pose; ``vmap`` for batches), split the way the data flows:
 
 1. :mod:`~jaxmocap.render.project`: pose -> projected mesh, per-triangle facing, the
    silhouette of every convex *piece* compacted into fixed slots, the painter's order;
-2. :mod:`~jaxmocap.render.raster`: row spans of the pieces (the exact OpenCV fill and
-   outline rule in int32 for the hard path, float boundaries for the soft one);
+2. :mod:`~jaxmocap.render.raster`: row spans of the pieces (for the hard path OpenCV's
+   fill and outline rule, from half-planes where the pieces are convex and exactly in
+   int32 otherwise; float boundaries for the soft one);
 3. :mod:`~jaxmocap.render.shade`: painting on rows of 32-bit masks, class counts, maps;
 4. :mod:`~jaxmocap.render.edges` / :mod:`~jaxmocap.render.soft`: occluding edges, D_C and
    the differentiable renderer;

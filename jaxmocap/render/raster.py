@@ -1,7 +1,34 @@
 """Row spans of convex pieces: for every image row, the first and last pixel covered.
 
-Hard path (``sigma == 0``) -- OpenCV's rasterization, as in the reference renderer
-(``modules/imgproc/src/drawing.cpp``), in int32 fixed point:
+Hard path (``sigma == 0``): OpenCV's ``fillConvexPoly`` of each piece's outline, the
+reference renderer's rule (``modules/imgproc/src/drawing.cpp``), two ways.
+
+**Half-planes** (:func:`half_planes`, :func:`edge_bounds`; pieces that are convex, as the
+default mesh's are).  A convex outline's pixels on row r lie between its edges: ``x >=
+line(r)`` for the edges that run down the image (its left side, as the silhouette slots
+run their front faces), ``x <= line(r)`` for those that run up, so a row's span is one
+``max`` over the left edges and one ``min`` over the right ones, each edge bounding the
+rows between its vertices' rows (rounded): a few float operations per (edge, row), and
+one rounding per (piece, row).  Each edge bounds by the more generous of two lines:
+
+* the fill walk: OpenCV walks each edge between its vertex rows rounded and fills
+  ``[round(x_left), round(x_right)]``: the line through the two rounded-row vertices,
+  half a pixel out;
+* the outline, which ``fillConvexPoly`` also draws with ``Line2``: a y-major edge puts
+  ``round(x)`` on each row from its upper end's rounded row, an x-major one a run of
+  columns from its left end's rounded column as wide as its slope (``|dx/dy|`` pixels):
+  the edge's line from that anchor, ``max(|dx/dy|, 1) / 2`` pixels out;
+
+and the span is kept inside the box of the piece's vertices (rounded), which also cuts
+the corner where two moved-out lines meet beyond a sharp vertex.  What it leaves out:
+where two edges share a vertex row the stricter of the two bounds, not OpenCV's walk's
+choice, and ``Line2``'s explicit end pixel: spans differ from the exact rule's by one
+pixel on about 1% of the rows (``tests/test_render.py``; ``experiments/README.md``,
+"Row spans from half-planes").
+
+**The exact rule** (:func:`edge_params`, :func:`edge_rows`; any outline, and the row-wise
+hull of one that is not convex, as the pieces of a sleeve border that zigzags are), in
+int32 fixed point:
 
 * ``fillConvexPoly`` walks each polygon edge down from its upper vertex, with vertex rows
   rounded and one 16-bit fixed-point step ``dx`` per row, and fills ``[round(x_left),
@@ -9,17 +36,15 @@ Hard path (``sigma == 0``) -- OpenCV's rasterization, as in the reference render
 * it also draws every edge with ``Line2`` (8-connected, 16-bit fixed point, starting half a
   pixel in, one pixel per row or column along the major axis).
 
-The coverage of a convex piece on a row is the interval from its leftmost to its
-rightmost filled or outline pixel, i.e. the min / max over its outline edges of what each
-edge puts on that row.  Each (edge, row) is a handful of int32 operations with rows on
-the fast axis -- XLA on CPU vectorizes those well (it does not vectorize float min/max
-with NaN semantics, nor int<->float conversions, so there are none per row here but the
-x-major run ends, found in float32 relative to the edge's start row).
-
-Known residual differences from OpenCV (measured in ``tests/test_render.py``): OpenCV
-fills the union of the mesh's triangles, whose rounded interior vertices can poke a pixel
-out of the outline, and lines crossing the image border are not re-clipped as
-``clipLine`` does.
+The coverage of a piece on a row is the interval from its leftmost to its rightmost
+filled or outline pixel, i.e. the min / max over its outline edges of what each edge puts
+on that row.  Each (edge, row) is a few dozen int32 operations with rows on the fast axis
+-- XLA on CPU vectorizes those well (it does not vectorize float min/max with NaN
+semantics, nor int<->float conversions, so there are none per row here but the x-major
+run ends, found in float32 relative to the edge's start row).  Known residual
+differences from OpenCV (measured in ``tests/test_render.py``): OpenCV fills the union
+of the mesh's triangles, whose rounded interior vertices can poke a pixel out of the
+outline, and lines crossing the image border are not re-clipped as ``clipLine`` does.
 
 Soft path (``sigma > 0``): the same outlines in floating point (:func:`soft_edge_x`).
 """
@@ -36,6 +61,8 @@ from .project import SUBPIXEL
 BIG = 1 << 30
 _ONE = 1 << 16  # OpenCV's XY_ONE (16-bit fixed point)
 _HALF = 1 << 15
+_FAR = 1e9  # a bound that binds nothing
+_MAX_SLOPE = 1e4  # px per row: steeper edges are rows (their own row, half a row out)
 
 
 def to_fixed(uv: jnp.ndarray) -> jnp.ndarray:
@@ -184,6 +211,82 @@ def edge_rows(p: EdgeParams, n_rows: int):
     hi = jnp.where(f_on, fx, -BIG)
     hi = jnp.where(l_on, jnp.maximum(hi, lhi), hi)
     hi = jnp.where(e_on, jnp.maximum(hi, p.ex), hi)
+    return lo, hi
+
+
+# --- convex pieces: half-planes ---------------------------------------------------------
+
+def _round_half_up(x):
+    return jnp.floor(x + 0.5)
+
+
+class HalfPlanes(NamedTuple):
+    """Per edge (each (S,)): its two lines ``x = x_k + (r - y_k) * s_k`` (k = fill walk,
+    outline), already moved out by their half-widths (left of a left edge, right of a right
+    one; ``x_k = -/+_FAR``, ``s_k = 0`` where the edge bounds nothing), whether it is a
+    left edge, the rows it bounds (``top`` to ``bottom``: its vertices' rows, rounded), and
+    the column and row of its start vertex (rounded; ``+/-_FAR`` in the ``_lo`` / ``_hi``
+    copies for an empty slot): a piece's box, which also cuts the corner where two
+    moved-out lines meet beyond a sharp vertex."""
+
+    fill_x: jnp.ndarray
+    fill_y: jnp.ndarray
+    fill_s: jnp.ndarray
+    line_x: jnp.ndarray
+    line_y: jnp.ndarray
+    line_s: jnp.ndarray
+    left: jnp.ndarray
+    top: jnp.ndarray
+    bottom: jnp.ndarray
+    col_lo: jnp.ndarray
+    col_hi: jnp.ndarray
+    row_lo: jnp.ndarray
+    row_hi: jnp.ndarray
+
+
+def _line(x, y, dx, dy, half_width, left, use):
+    # a horizontal edge (dy == 0) is the limit dy -> -0: a right edge, its row half a row out
+    slope = jnp.clip(dx / jnp.where(dy == 0, 1.0, dy), -_MAX_SLOPE, _MAX_SLOPE)
+    s = jnp.where(dy == 0, -jnp.sign(dx) * _MAX_SLOPE, slope)
+    on = use & ((dx != 0) | (dy != 0))  # a point bounds nothing
+    w = half_width(s)
+    out = jnp.where(on, jnp.where(left, x - w, x + w), jnp.where(left, -_FAR, _FAR))
+    return out, y, jnp.where(on, s, 0.0)
+
+
+def half_planes(a_px, b_px, valid) -> HalfPlanes:
+    """The lines bounding each directed edge's piece (edges (S, 2) -> (S, 2), px)."""
+    ya, yb = _round_half_up(a_px[:, 1]), _round_half_up(b_px[:, 1])
+    left = b_px[:, 1] > a_px[:, 1]
+    # the fill walk: between the vertices' rounded rows; a horizontal one bounds nothing
+    fill = _line(a_px[:, 0], ya, b_px[:, 0] - a_px[:, 0], yb - ya, lambda s: jnp.full_like(s, 0.5),
+                 left, valid & (ya != yb))
+    # Line2: from the upper end's rounded row (y-major) or the left end's rounded column
+    d = b_px - a_px
+    xmaj = jnp.abs(d[:, 0]) > jnp.abs(d[:, 1])
+    top = jnp.where((a_px[:, 1] <= b_px[:, 1])[:, None], a_px, b_px)
+    lft = jnp.where((a_px[:, 0] <= b_px[:, 0])[:, None], a_px, b_px)
+    ax = jnp.where(xmaj, _round_half_up(lft[:, 0]), top[:, 0])
+    ay = jnp.where(xmaj, lft[:, 1], _round_half_up(top[:, 1]))
+    line = _line(ax, ay, d[:, 0], d[:, 1], lambda s: 0.5 * jnp.maximum(jnp.abs(s), 1.0), left, valid)
+    xa = _round_half_up(a_px[:, 0])
+    return HalfPlanes(*fill, *line, left, jnp.minimum(ya, yb), jnp.maximum(ya, yb),
+                      jnp.where(valid, xa, _FAR), jnp.where(valid, xa, -_FAR),
+                      jnp.where(valid, ya, _FAR), jnp.where(valid, ya, -_FAR))
+
+
+def edge_bounds(h: HalfPlanes, n_rows: int):
+    """(lo, hi) (S, H) float32: each edge's bound on each of its rows (``-_FAR`` / ``_FAR``
+    on the others and where it bounds nothing); a piece's span is the ``max`` of its
+    ``lo`` and the ``min`` of its ``hi`` on the rows of its box, then ``ceil`` / ``floor``."""
+    r = jnp.arange(n_rows, dtype=jnp.float32)[None, :]
+    col = lambda x: x[:, None]  # noqa: E731
+    v_fill = col(h.fill_x) + (r - col(h.fill_y)) * col(h.fill_s)
+    v_line = col(h.line_x) + (r - col(h.line_y)) * col(h.line_s)
+    left = col(h.left)
+    near = (r >= col(h.top)) & (r <= col(h.bottom))
+    lo = jnp.where(left & near, jnp.where(v_fill < v_line, v_fill, v_line), -_FAR)
+    hi = jnp.where(left | ~near, _FAR, jnp.where(v_fill > v_line, v_fill, v_line))
     return lo, hi
 
 

@@ -108,27 +108,61 @@ def group_runs(structure: RenderStructure) -> list[tuple[list[int], int]]:
     return runs
 
 
-def hard_spans(slots: Slots, present, structure: RenderStructure, n_rows: int) -> Spans:
+def _max(p, q):
+    return jnp.where(p > q, p, q)  # a select: XLA on CPU vectorizes it, not a float max
+
+
+def _min(p, q):
+    return jnp.where(p < q, p, q)
+
+
+def hard_spans(slots: Slots, present, structure: RenderStructure, n_rows: int, *, exact: bool = False) -> Spans:
     """Row spans of every piece, in the span order (:func:`span_order`); ``present`` (P,)
-    in the pieces' static order."""
+    in the pieces' static order.  Convex pieces (a structure without triangle pieces) by
+    half-planes: the span is the ``max`` of the left edges' bounds and the ``min`` of the
+    right ones', inside the box of the piece's vertices; otherwise, or with ``exact``, by
+    the exact rule, the ``min`` / ``max`` of what each edge puts on each row
+    (:mod:`jaxmocap.render.raster`)."""
     st = structure
     sel = span_slot_index(st)
+    convex = not len(st.tri_faces) and not exact
     # materialize the per-edge coefficients: fused into the (edge, row) loop XLA would
-    # recompute them (a 16-step long division among them) on every row
-    prm = materialize(raster.edge_params(slots.a[sel], slots.b[sel], slots.valid[sel]))
-    lo, hi = raster.edge_rows(prm, n_rows)  # (S', H)
+    # recompute them (the exact rule's 16-step long division among them) on every row
+    if convex:
+        h = materialize(raster.half_planes(slots.a[sel], slots.b[sel], slots.valid[sel]))
+        lo, hi = raster.edge_bounds(h, n_rows)  # (S', H) float32
+    else:
+        lo, hi = raster.edge_rows(materialize(raster.edge_params(slots.a[sel], slots.b[sel], slots.valid[sel])),
+                                  n_rows)  # (S', H) int32
     runs = [(len(gs), c) for gs, c in group_runs(st)]
     if len(st.tri_faces):
         runs.append((len(st.tri_faces), 3))
+    r = jnp.arange(n_rows, dtype=jnp.float32)
     los, his, pos = [], [], 0
     for n, c in runs:
-        los.append(_fold(jnp.minimum, lo[pos:pos + n * c].reshape(n, c, n_rows), axis=1))
-        his.append(_fold(jnp.maximum, hi[pos:pos + n * c].reshape(n, c, n_rows), axis=1))
+        part = slice(pos, pos + n * c)
+        if convex:
+            lo_p = _fold(_max, lo[part].reshape(n, c, n_rows), axis=1)
+            hi_p = _fold(_min, hi[part].reshape(n, c, n_rows), axis=1)
+            fold = lambda op, x: _fold(op, x[part].reshape(n, c), axis=1)[:, None]  # noqa: E731
+            top, bottom = fold(_min, h.row_lo), fold(_max, h.row_hi)
+            first, last = fold(_min, h.col_lo), fold(_max, h.col_hi)
+            rows = (r[None, :] >= top) & (r[None, :] <= bottom)
+            lo_p, hi_p = jnp.where(rows, _max(lo_p, first), raster._FAR), _min(hi_p, last)
+        else:
+            lo_p = _fold(jnp.minimum, lo[part].reshape(n, c, n_rows), axis=1)
+            hi_p = _fold(jnp.maximum, hi[part].reshape(n, c, n_rows), axis=1)
+        los.append(lo_p)
+        his.append(hi_p)
         pos += n * c
+    lo, hi = jnp.concatenate(los), jnp.concatenate(his)
+    if convex:  # clipped so that the integers stay inside int32 and empty rows stay empty
+        lo = jnp.ceil(jnp.clip(lo, -4096.0, 8192.0)).astype(jnp.int32)
+        hi = jnp.floor(jnp.clip(hi, -8192.0, 4096.0)).astype(jnp.int32)
     row = span_order(st)
     present_rows = present[np.argsort(row)]
-    lo = jnp.where(present_rows[:, None], jnp.concatenate(los), 1)
-    hi = jnp.where(present_rows[:, None], jnp.concatenate(his), 0)
+    lo = jnp.where(present_rows[:, None], lo, 1)
+    hi = jnp.where(present_rows[:, None], hi, 0)
     return Spans(*materialize((lo, hi)))
 
 

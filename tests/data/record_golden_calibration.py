@@ -4,7 +4,9 @@ First recorded with the single-module calibration of commit 34e6c39 (its flat
 ``CalibrationConfig(depth_steps=23, pose_iters=40, shape_iters=40,
 restart_factors=(1.0,))``); recorded again with this script when the renderer's
 structure changed (each upper arm split by the sleeve border's plane instead of the
-border's faces as pieces of their own, 2026-12-24), on the same frame and settings: the
+border's faces as pieces of their own, 2026-12-24) and when the default mesh's row spans
+became half-planes (a pixel off OpenCV's rule on about 1% of the rows, the same day), on
+the same frame and settings: the
 ``quick`` fixture's (the ``raising_arms`` gesture, seed 5, one 80x60 frame at 1,700 mm).
 Rerun only when a change of the calibration's results is intended, and say so in the
 commit.

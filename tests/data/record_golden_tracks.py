@@ -11,7 +11,9 @@ true first pose.  The step loop reproduced them to the tests' tolerances; they w
 recorded again with it (this script, unchanged) when the renderer's structure changed
 on 2026-12-24 (each upper arm rasterized as its two sides split by the sleeve border's
 plane, not with the 14 faces along each border as pieces of their own: a few pixels at
-the border differ, and the simplex's path with them).  Rerun only when a change of the
+the border differ, and the simplex's path with them) and again when the default mesh's
+row spans became half-planes (the same day: a pixel off OpenCV's rule on about 1% of the
+rows).  Rerun only when a change of the
 trackers' results is intended, and say so in the commit.
 
     python tests/data/record_golden_tracks.py
