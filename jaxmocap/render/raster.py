@@ -62,7 +62,7 @@ BIG = 1 << 30
 _ONE = 1 << 16  # OpenCV's XY_ONE (16-bit fixed point)
 _HALF = 1 << 15
 _FAR = 1e9  # a bound that binds nothing
-_MAX_SLOPE = 1e4  # px per row: steeper edges are rows (their own row, half a row out)
+_MAX_SLOPE = 1e4  # px per row, the steepest slope kept: a horizontal edge bounds nothing on its row
 
 
 def to_fixed(uv: jnp.ndarray) -> jnp.ndarray:
@@ -245,7 +245,7 @@ class HalfPlanes(NamedTuple):
 
 
 def _line(x, y, dx, dy, half_width, left, use):
-    # a horizontal edge (dy == 0) is the limit dy -> -0: a right edge, its row half a row out
+    # a horizontal edge (dy == 0) is the limit dy -> -0: a right edge, its run its whole row
     slope = jnp.clip(dx / jnp.where(dy == 0, 1.0, dy), -_MAX_SLOPE, _MAX_SLOPE)
     s = jnp.where(dy == 0, -jnp.sign(dx) * _MAX_SLOPE, slope)
     on = use & ((dx != 0) | (dy != 0))  # a point bounds nothing
