@@ -188,7 +188,7 @@ def test_half_plane_spans_agree_with_the_exact_rule():
     assert (on_e != on_h).sum() <= 0.002 * on.sum(), ((on_e & ~on_h).sum(), (on_h & ~on_e).sum())
     d_lo, d_hi = (lo_h - lo_e)[on], (hi_h - hi_e)[on]
     assert np.abs(d_lo).max() <= 1 and np.abs(d_hi).max() <= 1
-    assert np.mean((d_lo != 0) | (d_hi != 0)) <= 0.07
+    assert np.mean((d_lo != 0) | (d_hi != 0)) <= 0.03  # 1.1-1.2% measured; 4% with the lines on every row
 
 
 def test_hard_costs_agree_with_reference(setup):
