@@ -161,7 +161,7 @@ def _stage(k: int, a, t, obs, model, cam, st, rc):
     if k == 2:
         return total(slots) + total(order)
     sel = shade.span_slot_index(st)
-    coef = raster.edge_params if len(st.tri_faces) else raster.half_planes
+    coef = raster.half_planes if st.convex_pieces else raster.edge_params
     prm = materialize(coef(slots.a[sel], slots.b[sel], slots.valid[sel]))
     if k == 3:
         return total(prm) + total(order)

@@ -138,6 +138,7 @@ def test_both_splits_of_the_sleeve_agree_with_reference(monkeypatch):
         model = BodyModel.build(config=config)
         st = _build(model, band_triangles=band)
         assert (len(st.tri_faces) > 0) == (band or config.sleeve_fraction == 0.85)
+        assert st.convex_pieces == (not len(st.tri_faces))
         monkeypatch.setattr(shade, "hard_spans", functools.partial(hard_spans, exact=exact))
         f = jax.jit(lambda a, t: shade.label_map(
             renderer.hard_frame(a, t, None, model=model, camera=cam, structure=st).painted, st, cam.width))
@@ -163,7 +164,7 @@ def test_half_plane_spans_agree_with_the_exact_rule():
 
     model, cam = jm.default_model(), jm.Camera.default()
     st = render_structure(model)
-    assert not len(st.tri_faces)  # convex pieces: the half-planes are the default mesh's rule
+    assert st.convex_pieces  # the half-planes are the default mesh's rule
     rng = np.random.default_rng(5)
     a, t = sample_poses(rng, 150)
     wide_a = rng.uniform(jm.ANGLE_MIN_RAD, jm.ANGLE_MAX_RAD, (150, 20))

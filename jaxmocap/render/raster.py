@@ -224,10 +224,11 @@ class HalfPlanes(NamedTuple):
     """Per edge (each (S,)): its two lines ``x = x_k + (r - y_k) * s_k`` (k = fill walk,
     outline), already moved out by their half-widths (left of a left edge, right of a right
     one; ``x_k = -/+_FAR``, ``s_k = 0`` where the edge bounds nothing), whether it is a
-    left edge, the rows it bounds (``top`` to ``bottom``: its vertices' rows, rounded), and
-    the column and row of its start vertex (rounded; ``+/-_FAR`` in the ``_lo`` / ``_hi``
-    copies for an empty slot): a piece's box, which also cuts the corner where two
-    moved-out lines meet beyond a sharp vertex."""
+    left edge, the rows it bounds (``top`` to ``bottom``: its vertices' rows, rounded;
+    ``_FAR`` / ``-_FAR`` for an empty slot) and the column of its start vertex (rounded;
+    ``+/-_FAR`` in the ``_lo`` / ``_hi`` copies for an empty slot).  Over a piece's closed
+    outline these give its box, which also cuts the corner where two moved-out lines
+    meet beyond a sharp vertex."""
 
     fill_x: jnp.ndarray
     fill_y: jnp.ndarray
@@ -240,8 +241,6 @@ class HalfPlanes(NamedTuple):
     bottom: jnp.ndarray
     col_lo: jnp.ndarray
     col_hi: jnp.ndarray
-    row_lo: jnp.ndarray
-    row_hi: jnp.ndarray
 
 
 def _line(x, y, dx, dy, half_width, left, use):
@@ -257,12 +256,11 @@ def _line(x, y, dx, dy, half_width, left, use):
 def half_planes(a_px, b_px, valid) -> HalfPlanes:
     """The lines bounding each directed edge's piece (edges (S, 2) -> (S, 2), px)."""
     ya, yb = _round_half_up(a_px[:, 1]), _round_half_up(b_px[:, 1])
-    left = b_px[:, 1] > a_px[:, 1]
-    # the fill walk: between the vertices' rounded rows; a horizontal one bounds nothing
-    fill = _line(a_px[:, 0], ya, b_px[:, 0] - a_px[:, 0], yb - ya, lambda s: jnp.full_like(s, 0.5),
-                 left, valid & (ya != yb))
-    # Line2: from the upper end's rounded row (y-major) or the left end's rounded column
     d = b_px - a_px
+    left = d[:, 1] > 0
+    # the fill walk: between the vertices' rounded rows; a horizontal one bounds nothing
+    fill = _line(a_px[:, 0], ya, d[:, 0], yb - ya, lambda s: jnp.full_like(s, 0.5), left, valid & (ya != yb))
+    # Line2: from the upper end's rounded row (y-major) or the left end's rounded column
     xmaj = jnp.abs(d[:, 0]) > jnp.abs(d[:, 1])
     top = jnp.where((a_px[:, 1] <= b_px[:, 1])[:, None], a_px, b_px)
     lft = jnp.where((a_px[:, 0] <= b_px[:, 0])[:, None], a_px, b_px)
@@ -270,9 +268,9 @@ def half_planes(a_px, b_px, valid) -> HalfPlanes:
     ay = jnp.where(xmaj, lft[:, 1], _round_half_up(top[:, 1]))
     line = _line(ax, ay, d[:, 0], d[:, 1], lambda s: 0.5 * jnp.maximum(jnp.abs(s), 1.0), left, valid)
     xa = _round_half_up(a_px[:, 0])
-    return HalfPlanes(*fill, *line, left, jnp.minimum(ya, yb), jnp.maximum(ya, yb),
-                      jnp.where(valid, xa, _FAR), jnp.where(valid, xa, -_FAR),
-                      jnp.where(valid, ya, _FAR), jnp.where(valid, ya, -_FAR))
+    return HalfPlanes(*fill, *line, left, jnp.where(valid, jnp.minimum(ya, yb), _FAR),
+                      jnp.where(valid, jnp.maximum(ya, yb), -_FAR), jnp.where(valid, xa, _FAR),
+                      jnp.where(valid, xa, -_FAR))
 
 
 def edge_bounds(h: HalfPlanes, n_rows: int):

@@ -118,14 +118,14 @@ def _min(p, q):
 
 def hard_spans(slots: Slots, present, structure: RenderStructure, n_rows: int, *, exact: bool = False) -> Spans:
     """Row spans of every piece, in the span order (:func:`span_order`); ``present`` (P,)
-    in the pieces' static order.  Convex pieces (a structure without triangle pieces) by
+    in the pieces' static order.  Convex pieces (``structure.convex_pieces``) by
     half-planes: the span is the ``max`` of the left edges' bounds and the ``min`` of the
     right ones', inside the box of the piece's vertices; otherwise, or with ``exact``, by
     the exact rule, the ``min`` / ``max`` of what each edge puts on each row
     (:mod:`jaxmocap.render.raster`)."""
     st = structure
     sel = span_slot_index(st)
-    convex = not len(st.tri_faces) and not exact
+    convex = st.convex_pieces and not exact
     # materialize the per-edge coefficients: fused into the (edge, row) loop XLA would
     # recompute them (the exact rule's 16-step long division among them) on every row
     if convex:
@@ -145,7 +145,7 @@ def hard_spans(slots: Slots, present, structure: RenderStructure, n_rows: int, *
             lo_p = _fold(_max, lo[part].reshape(n, c, n_rows), axis=1)
             hi_p = _fold(_min, hi[part].reshape(n, c, n_rows), axis=1)
             fold = lambda op, x: _fold(op, x[part].reshape(n, c), axis=1)[:, None]  # noqa: E731
-            top, bottom = fold(_min, h.row_lo), fold(_max, h.row_hi)
+            top, bottom = fold(_min, h.top), fold(_max, h.bottom)
             first, last = fold(_min, h.col_lo), fold(_max, h.col_hi)
             rows = (r[None, :] >= top) & (r[None, :] <= bottom)
             lo_p, hi_p = jnp.where(rows, _max(lo_p, first), raster._FAR), _min(hi_p, last)

@@ -101,6 +101,14 @@ class RenderStructure:
         return len(self.base_length)
 
     @property
+    def convex_pieces(self) -> bool:
+        """Whether every piece is convex: no triangle pieces.  ``_build`` makes components
+        without triangle pieces only by the plane split (two convex sides of a convex
+        capsule); a border that is not one planar loop leaves its faces as triangle pieces
+        and the components beside them not convex."""
+        return not len(self.tri_faces)
+
+    @property
     def n_group_slots(self) -> int:
         return int(sum(self.group_capacity))
 
