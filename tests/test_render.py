@@ -192,6 +192,82 @@ def test_half_plane_spans_agree_with_the_exact_rule():
     assert np.mean((d_lo != 0) | (d_hi != 0)) <= 0.03  # 1.1-1.2% measured; 4% with the lines on every row
 
 
+def test_compact_flags_takes_the_flagged_entries_in_order():
+    """The bit-select compaction against np.flatnonzero: rows empty, full, over capacity,
+    and a length that is not a multiple of 32."""
+    from jaxmocap.render.project import compact_flags
+
+    rng = np.random.default_rng(3)
+    for E, C in ((144, 23), (77, 17), (32, 32), (5, 3)):
+        p = rng.uniform(0, 0.5, (40, 1))
+        flags = rng.uniform(size=(40, E)) < p
+        flags[0], flags[1] = False, True  # nothing flagged; everything flagged (over capacity)
+        idx, count = (np.asarray(x) for x in jax.jit(compact_flags, static_argnums=1)(jnp.asarray(flags), C))
+        for row, i, c in zip(flags, idx, count):
+            nz = np.flatnonzero(row)
+            assert c == len(nz)
+            k = min(len(nz), C)
+            np.testing.assert_array_equal(i[:k], nz[:k])
+            assert (i[k:] == E - 1).all()
+
+
+def test_silhouette_slots_are_the_flagged_edges_of_the_projected_facing():
+    """Each group's slots against a NumPy compaction of the candidate edges whose two faces
+    face differently by ``Projected.front`` / ``base_front``: the same edges in the same
+    order, the same ends, on the default mesh and on the one with band triangles."""
+    from jaxmocap.render import project
+    from jaxmocap.render.structure import _build
+
+    model, cam = jm.default_model(), jm.Camera.default()
+    rng = np.random.default_rng(11)
+    a, t = sample_poses(rng, 60)
+    wide = rng.uniform(jm.ANGLE_MIN_RAD, jm.ANGLE_MAX_RAD, (60, 20))
+    a, t = np.concatenate([a, wide]).astype(np.float32), np.concatenate([t, t]).astype(np.float32)
+    for st in (render_structure(model), _build(model, band_triangles=True)):
+        def one(a, t, st=st):
+            p = project.project(a, t, model=model, camera=cam, structure=st)
+            return p, project.silhouette_slots(p, st)
+
+        ps, ss = jax.jit(jax.vmap(one))(a, t)
+        fa, fb = st.group_face_a, st.group_face_b
+        for i in range(len(a)):
+            front, base_front, uv = (np.asarray(x[i]) for x in (ps.front, ps.base_front, ps.uv))
+            pos, over = 0, False
+            for g, cap in enumerate(st.group_capacity):
+                f_a = front[np.maximum(fa[g], 0)]
+                f_b = np.where(fb[g] < 0, base_front[np.clip(-1 - fb[g], 0, len(base_front) - 1)],
+                               front[np.maximum(fb[g], 0)])
+                e = np.flatnonzero((f_a != f_b) & (st.group_edges[g] >= 0))
+                over |= len(e) > cap
+                e = e[:cap]
+                start = np.where(f_a[e], st.group_v0[g][e], st.group_v1[g][e])
+                end = np.where(f_a[e], st.group_v1[g][e], st.group_v0[g][e])
+                valid = np.asarray(ss.valid[i, pos:pos + cap])
+                assert valid.sum() == len(e) and valid[:len(e)].all()
+                np.testing.assert_array_equal(np.asarray(ss.a[i, pos:pos + len(e)]), uv[start])
+                np.testing.assert_array_equal(np.asarray(ss.b[i, pos:pos + len(e)]), uv[end])
+                pos += cap
+            assert bool(ss.overflow[i]) == over
+
+
+def test_materialize_returns_its_input_bitwise():
+    """The fusion fence changes no bit (signed zeros, NaN, inf, integers, booleans,
+    scalars, empty leaves), inside jit and vmap, and forward derivatives pass through."""
+    from jaxmocap.render.fusion import materialize
+
+    tree = dict(f=jnp.array([-0.0, jnp.nan, jnp.inf, -jnp.inf, 1.5], jnp.float32), i=jnp.array([[3, -7]], jnp.int32),
+                u=jnp.array([0xFFFFFFFF, 0], jnp.uint32), b=jnp.array([True, False]), s=jnp.float32(-0.0),
+                e=jnp.zeros((0, 3), jnp.float32))
+    stacked = jax.tree_util.tree_map(lambda v: jnp.stack([v, v]), tree)
+    for fn, x in ((jax.jit(materialize), tree), (jax.jit(jax.vmap(materialize)), stacked)):
+        out = fn(x)
+        for k in x:
+            assert out[k].dtype == x[k].dtype and out[k].shape == x[k].shape
+            assert np.asarray(out[k]).tobytes() == np.asarray(x[k]).tobytes(), k
+    y, dy = jax.jvp(lambda v: materialize(v * v), (jnp.float32(3.0),), (jnp.float32(1.0),))
+    assert float(y) == 9.0 and float(dy) == 6.0
+
+
 def test_hard_costs_agree_with_reference(setup):
     model, cam, _, _ = setup
     rng = np.random.default_rng(2)

@@ -7,9 +7,10 @@ segment's scaled frame, three multiply-adds per face), no scatter, no sort.
 
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -17,6 +18,7 @@ from jax import lax
 from ..body import default_shape, forward_kinematics, shape_to_xyz_scale
 from ..camera import Camera
 from ..mesh import BodyModel
+from .fusion import materialize
 from .structure import RenderStructure
 
 #: Projected coordinates are clamped to this many pixels around the image so that the
@@ -32,6 +34,10 @@ class Projected(NamedTuple):
     front: jnp.ndarray  # (F,) bool, front-facing triangles
     face_depth: jnp.ndarray  # (F,) mm, centroid depth (painter's key of the reference)
     base_front: jnp.ndarray  # (Ncomp,) bool, facing of each component's base polygon
+    #: (8, 3) S^-1 R^T t of each segment: the camera centre in the segment's scaled rest
+    #: frame, negated; a rest-frame plane (normal n, offset d) faces the camera where
+    #: d + n . eye_rest_neg < 0
+    eye_rest_neg: jnp.ndarray
 
 
 class Slots(NamedTuple):
@@ -88,41 +94,111 @@ def project(angles, translation, *, model: BodyModel, camera: Camera, structure:
         base_front = (jnp.asarray(st.base_offset) + jnp.sum(nb * qb, axis=-1)) < 0.0
     else:
         base_front = jnp.zeros((0,), bool)
-    return Projected(uv, front, face_depth, base_front)
+    return Projected(uv, front, face_depth, base_front, q)
+
+
+@functools.lru_cache(maxsize=None)
+def _candidate_planes(structure: RenderStructure):
+    """Rest-frame planes (normal (G, Emax, 3), offset (G, Emax)) of each candidate edge's
+    face a and face b (a component's base polygon where ``group_face_b`` is ``-1 - c``),
+    and the padding mask (G, Emax).  Every group's faces lie in its segment
+    (``group_segment``), whose scaled rest frame the planes are in."""
+    st = structure
+    fa, fb = np.asarray(st.group_face_a), np.asarray(st.group_face_b)
+    n_a, d_a = st.face_normal[np.maximum(fa, 0)], st.face_offset[np.maximum(fa, 0)]
+    n_b, d_b = st.face_normal[np.maximum(fb, 0)], st.face_offset[np.maximum(fb, 0)]
+    if st.n_components:
+        base = np.clip(-1 - fb, 0, st.n_components - 1)
+        n_b = np.where((fb < 0)[..., None], st.base_normal[base], n_b)
+        d_b = np.where(fb < 0, st.base_offset[base], d_b)
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    return f32(n_a), f32(d_a), f32(n_b), f32(d_b), np.asarray(st.group_edges) < 0
+
+
+def _select_bit(x, rank):
+    """Position (int32) of the set bit of rank ``rank`` (0 = the lowest) in each uint32
+    ``x``, by a binary search over popcounts of its low halves (for rank < popcount(x))."""
+    pos = jnp.zeros(x.shape, jnp.uint32)
+    rank = rank.astype(jnp.int32)
+    for w in (16, 8, 4, 2, 1):
+        low = lax.population_count(jnp.right_shift(x, pos) & jnp.uint32((1 << w) - 1)).astype(jnp.int32)
+        up = rank >= low
+        pos = pos + jnp.where(up, jnp.uint32(w), jnp.uint32(0))
+        rank = rank - jnp.where(up, low, 0)
+    return pos.astype(jnp.int32)
+
+
+def compact_flags(flags, capacity: int):
+    """(idx (G, capacity) int32, count (G,) int32): per row of ``flags`` (G, E) bool the
+    indices of its first ``capacity`` flagged entries in order (E - 1 past its count).
+
+    The flags are packed into 32-bit words and slot j's entry is the set bit of rank j,
+    found by popcounts (:func:`_select_bit`), elementwise work that XLA on CPU vectorizes.
+    Before, the running count of the flags (an associative-scan cumsum) and a binary
+    search in it (``searchsorted``) were about half of the slots' 31 us a pose at 1,000
+    poses; with the rest of :func:`silhouette_slots` the slots now take 7 and are bitwise
+    the same (experiments/README.md, "Silhouette slots by bit select")."""
+    G, E = flags.shape
+    nw = (E + 31) // 32
+    f = flags.astype(jnp.uint32)
+    words = []  # (G, nw) as chains of ORs of the flag columns: one loop fusion (a sum over the bits is a reduce)
+    for k in range(nw):
+        w = f[:, 32 * k]
+        for b in range(1, min(32, E - 32 * k)):
+            w = w | jnp.left_shift(f[:, 32 * k + b], jnp.uint32(b))
+        words.append(w)
+    words = jnp.stack(words, axis=1)
+    pc = lax.population_count(words).astype(jnp.int32)
+    starts = [jnp.zeros((G,), jnp.int32)]  # flags before each word
+    for k in range(1, nw):
+        starts.append(starts[-1] + pc[:, k - 1])
+    count = starts[-1] + pc[:, -1]
+    j = jnp.arange(capacity, dtype=jnp.int32)[None, :]
+    word, before, w_idx = words[:, :1], starts[0][:, None], jnp.zeros((G, capacity), jnp.int32)
+    for k in range(1, nw):  # the word holding slot j's entry: the last that starts at or before j
+        here = j >= starts[k][:, None]
+        word = jnp.where(here, words[:, k:k + 1], word)
+        before = jnp.where(here, starts[k][:, None], before)
+        w_idx = jnp.where(here, k, w_idx)
+    idx = 32 * w_idx + _select_bit(word, j - before)
+    return jnp.where(j < count[:, None], idx, E - 1), count
+
+
+def _faces_camera(n, d, q):
+    """Whether rest-frame planes (normals ``n`` (..., 3), offsets ``d``) face the camera,
+    ``q`` = ``Projected.eye_rest_neg`` of their segment: the arithmetic of ``front``."""
+    n = jnp.asarray(n)
+    return (jnp.asarray(d) + n[..., 0] * q[..., 0] + n[..., 1] * q[..., 1] + n[..., 2] * q[..., 2]) < 0.0
 
 
 def silhouette_slots(p: Projected, structure: RenderStructure) -> Slots:
-    """Compact each group's silhouette edges into its slots, then append the triangle edges."""
+    """Compact each group's silhouette edges into its slots, then append the triangle edges.
+
+    A candidate edge is on the silhouette where its two faces face differently; the
+    facings are the candidates' own plane tests (:func:`_candidate_planes`, the same
+    arithmetic as ``Projected.front``), not ``front`` gathered per candidate."""
     st = structure
-    fa = jnp.asarray(st.group_face_a)  # (G, Emax)
-    fb = jnp.asarray(st.group_face_b)
-    pad = jnp.asarray(st.group_edges) < 0
-    front_a = p.front[jnp.maximum(fa, 0)]
-    if st.n_components:
-        fb_base = p.base_front[jnp.clip(-1 - fb, 0, st.n_components - 1)]
-        front_b = jnp.where(fb < 0, fb_base, p.front[jnp.maximum(fb, 0)])
-    else:
-        front_b = p.front[jnp.maximum(fb, 0)]
-    flags = (front_a != front_b) & ~pad  # (G, Emax)
-    cum = lax.associative_scan(jnp.add, flags.astype(jnp.int32), axis=1)  # XLA's cumsum is quadratic on CPU
-    count = cum[:, -1]
+    n_a, d_a, n_b, d_b, pad = _candidate_planes(st)
+    q = jnp.stack([p.eye_rest_neg[s] for s in st.group_segment])[:, None, :]  # (G, 1, 3)
+    front_a = _faces_camera(n_a, d_a, q)
+    flags = (front_a != _faces_camera(n_b, d_b, q)) & ~jnp.asarray(pad)  # (G, Emax)
     caps = np.array(st.group_capacity)
+    C = int(caps.max())  # all groups at once, padded to one capacity
+    idx, count = materialize(compact_flags(flags, C))  # fused into its readers, XLA would redo the search in each
     overflow = jnp.any(count > jnp.asarray(caps))
-    # slot j of a group takes its (j+1)-th flagged candidate: the first index where the
-    # running count reaches j+1 (a binary search; all groups at once, padded to one capacity)
-    C = int(caps.max())
-    j = jnp.arange(C, dtype=jnp.int32)
-    idx = jax.vmap(lambda c: jnp.searchsorted(c, j + 1, side="left", method="scan_unrolled"))(cum)  # (G, C)
-    idx = jnp.minimum(idx, flags.shape[1] - 1).astype(jnp.int32)
-    fa_front = jnp.take_along_axis(front_a, idx, axis=1)
-    v0 = jnp.take_along_axis(jnp.asarray(st.group_v0), idx, axis=1)  # as the edge runs in face a
-    v1 = jnp.take_along_axis(jnp.asarray(st.group_v1), idx, axis=1)
-    s_v = jnp.where(fa_front, v0, v1)
-    e_v = jnp.where(fa_front, v1, v0)
-    ok = j[None, :] < count[:, None]
+    # slot (g, j)'s candidate, read from static tables (an index into a constant, not a
+    # per-pose gather); its face a's facing recomputed there, bitwise the same as front_a
+    flat = idx + flags.shape[1] * np.arange(len(caps), dtype=np.int32)[:, None]
+    plane = jnp.asarray(np.concatenate([n_a, d_a[..., None]], -1).reshape(-1, 4))[flat]  # (G, C, 4)
+    ends = jnp.asarray(np.stack([st.group_v0, st.group_v1], -1).reshape(-1, 2))[flat]  # (G, C, 2)
+    slot_front = _faces_camera(plane[..., :3], plane[..., 3], q)
+    s_v = jnp.where(slot_front, ends[..., 0], ends[..., 1])  # as the edge runs in face a
+    e_v = jnp.where(slot_front, ends[..., 1], ends[..., 0])
+    ok = jnp.arange(C)[None, :] < count[:, None]
     keep = np.concatenate([np.arange(c) + g * C for g, c in enumerate(caps)])  # drop the padding
     s_v, e_v, ok = s_v.reshape(-1)[keep], e_v.reshape(-1)[keep], ok.reshape(-1)[keep]
-    a_pts, b_pts = p.uv[s_v], p.uv[e_v]
+    ab = p.uv[jnp.concatenate([s_v, e_v])]  # one gather for both ends
+    a_pts, b_pts = ab[: len(keep)], ab[len(keep):]
     if len(st.tri_edges):
         te = jnp.asarray(st.tri_edges)
         a_pts = jnp.concatenate([a_pts, p.uv[te[:, 0]]])

@@ -193,7 +193,11 @@ def paint(spans: Spans, order, structure: RenderStructure, width: int) -> Painte
     segment order, then the pieces inside each split segment by their own order."""
     st = structure
     row = span_order(st)
-    m = span_bits(spans.lo, spans.hi, width)  # (P, nw, H), the span order
+    # (P, nw, H), the span order; materialized: fused into its readers (the unions, the
+    # sort's gather) XLA recomputed the shifts of every word there (with the D_C bits'
+    # below: 1.07x the rate, 0.95x the latency of one pose; experiments/README.md,
+    # "Silhouette slots by bit select")
+    m = materialize(span_bits(spans.lo, spans.hi, width))
     seg_cov = []
     for pieces in st.segment_pieces:
         c = m[row[pieces[0]]]
@@ -211,6 +215,13 @@ def paint(spans: Spans, order, structure: RenderStructure, width: int) -> Painte
     return Painted(seg_vis, cover, tuple(split))
 
 
+def _count(bits) -> jnp.ndarray:
+    """(K,) set bits of each of K bit maps (K, nw, H): the words folded elementwise, then
+    one sum over the rows (a sum over both axes, a reduce-window on XLA's CPU, made the
+    evaluator's rate 0.94x)."""
+    return jnp.sum(_fold(jnp.add, popcount(bits), axis=1), axis=1)
+
+
 def class_counts(painted: Painted, obs_bits, structure: RenderStructure):
     """(|B_c| (3,), |A_c n B_c| (3,)) for classes 1..3 (head, arms, clothes).
 
@@ -223,13 +234,13 @@ def class_counts(painted: Painted, obs_bits, structure: RenderStructure):
     st = structure
     seg_class = np.array([st.piece_class[pieces[0]] - 1 for pieces in st.segment_pieces])
     whole = ~np.isin(np.arange(len(st.segment_pieces)), st.split_segments)  # its pieces count instead
-    n_b = [jnp.sum(popcount(painted.segment), axis=(1, 2))]
-    n_ab = [jnp.sum(popcount(painted.segment & obs_bits[seg_class]), axis=(1, 2))]
+    n_b = [_count(painted.segment)]
+    n_ab = [_count(painted.segment & obs_bits[seg_class])]
     owner = [np.where(whole, seg_class, -1)]  # the class each count goes to (-1: none)
     for s, bits in zip(st.split_segments, painted.split):
         piece_class = np.array([st.piece_class[k] - 1 for k in st.segment_pieces[s]])
-        n_b.append(jnp.sum(popcount(bits), axis=(1, 2)))
-        n_ab.append(jnp.sum(popcount(bits & obs_bits[piece_class]), axis=(1, 2)))
+        n_b.append(_count(bits))
+        n_ab.append(_count(bits & obs_bits[piece_class]))
         owner.append(piece_class)
     onehot = jnp.asarray(np.concatenate(owner)[:, None] == np.arange(3)[None, :])  # (counts, 3)
     per_class = lambda n: jnp.sum(jnp.where(onehot, jnp.concatenate(n)[:, None], 0), axis=0)  # noqa: E731
@@ -237,8 +248,9 @@ def class_counts(painted: Painted, obs_bits, structure: RenderStructure):
 
 
 def segment_visible_bits(painted: Painted, structure: RenderStructure):
-    """(n_segments, nw, H): pixels where the painted segment is s, or nothing is painted."""
-    return painted.segment | ~painted.cover[None]
+    """(n_segments, nw, H): pixels where the painted segment is s, or nothing is painted
+    (materialized: D_C's lookups would each recompute the union of all segments)."""
+    return materialize(painted.segment | ~painted.cover[None])
 
 
 def _piece_bits_static(painted: Painted, structure: RenderStructure):
