@@ -19,7 +19,8 @@ from jax import lax
 def _probe(leaves):
     """One element of the first leaf that has any, as float32: the trip count depends on
     it, so XLA cannot prove it.  (A reduction over the leaf, as before 2026-12-24, cost
-    a pass over every fenced buffer: 1.1 us a pose on the span bits alone.)"""
+    a pass over every fenced buffer: about 1 us a pose on the span bits alone in XLA's
+    profile.)"""
     for leaf in leaves:
         if leaf.size:
             return leaf.reshape(-1)[0].astype(jnp.float32)

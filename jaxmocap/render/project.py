@@ -8,7 +8,6 @@ segment's scaled frame, three multiply-adds per face), no scatter, no sort.
 from __future__ import annotations
 
 import functools
-
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -105,6 +104,13 @@ def _candidate_planes(structure: RenderStructure):
     (``group_segment``), whose scaled rest frame the planes are in."""
     st = structure
     fa, fb = np.asarray(st.group_face_a), np.asarray(st.group_face_b)
+    face_segment = np.zeros(st.n_faces, np.int32)
+    for s, (f0, f1) in enumerate(st.segment_face_slices):
+        face_segment[f0:f1] = s
+    real = np.asarray(st.group_edges) >= 0
+    for g, s in enumerate(st.group_segment):
+        faces = np.concatenate([fa[g][real[g]], fb[g][real[g] & (fb[g] >= 0)]])
+        assert (face_segment[faces] == s).all(), f"group {g}'s faces are not all in its segment {s}"
     n_a, d_a = st.face_normal[np.maximum(fa, 0)], st.face_offset[np.maximum(fa, 0)]
     n_b, d_b = st.face_normal[np.maximum(fb, 0)], st.face_offset[np.maximum(fb, 0)]
     if st.n_components:

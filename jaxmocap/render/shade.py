@@ -194,9 +194,9 @@ def paint(spans: Spans, order, structure: RenderStructure, width: int) -> Painte
     st = structure
     row = span_order(st)
     # (P, nw, H), the span order; materialized: fused into its readers (the unions, the
-    # sort's gather) XLA recomputed the shifts of every word there (with the D_C bits'
-    # below: 1.07x the rate, 0.95x the latency of one pose; experiments/README.md,
-    # "Silhouette slots by bit select")
+    # sort's gather) XLA recomputed the shifts of every word there (with D_C's bits in
+    # segment_visible_bits: 1.07x the rate, 0.94x the latency of one pose;
+    # experiments/README.md, "Silhouette slots by bit select")
     m = materialize(span_bits(spans.lo, spans.hi, width))
     seg_cov = []
     for pieces in st.segment_pieces:
