@@ -81,8 +81,7 @@ def project(angles, translation, *, model: BodyModel, camera: Camera, structure:
     q = jnp.einsum("sji,sj->si", R, t) / scale  # S^-1 R^T t, (8, 3)
     qf = _repeat_segments(q, fcount)  # (F, 3)
     n = jnp.asarray(st.face_normal)  # (F, 3) rest-frame normals
-    plane = jnp.asarray(st.face_offset) + n[:, 0] * qf[:, 0] + n[:, 1] * qf[:, 1] + n[:, 2] * qf[:, 2]
-    front = plane < 0.0
+    front = _faces_camera(n, st.face_offset, qf)
     c = jnp.asarray(st.face_centroid)  # (F, 3) rest frame
     RSf = _repeat_segments(RS[:, 2, :], fcount)  # third row of R S, (F, 3)
     tz = _repeat_segments(t[:, 2], fcount)
@@ -172,7 +171,8 @@ def compact_flags(flags, capacity: int):
 
 def _faces_camera(n, d, q):
     """Whether rest-frame planes (normals ``n`` (..., 3), offsets ``d``) face the camera,
-    ``q`` = ``Projected.eye_rest_neg`` of their segment: the arithmetic of ``front``."""
+    ``q`` = ``Projected.eye_rest_neg`` of their segment (``front`` and the silhouette
+    slots' facings both come from here, so they agree bit for bit)."""
     n = jnp.asarray(n)
     return (jnp.asarray(d) + n[..., 0] * q[..., 0] + n[..., 1] * q[..., 1] + n[..., 2] * q[..., 2]) < 0.0
 
