@@ -67,7 +67,7 @@ from .mesh import BodyModel, default_model, model_of
 from .register import N_PARAMS, RegistrationConfig, box_around
 
 __all__ = ["SmoothConfig", "smooth_poses", "refine_sequence", "sequence_objective", "acceleration_cost",
-           "soft_data_fn", "window_starts"]
+           "soft_data_fn", "window_starts", "local_linear", "smooth_track_offline"]
 
 #: frames of fixed context on each side of a window (what a second difference reaches)
 CONTEXT_FRAMES = 2
@@ -370,3 +370,75 @@ def refine_sequence(track, observations, *, model: BodyModel | None = None, came
         F[t], D[t] = float(f[0]), float(d[0])
     return dc.replace(track, angles=q[:, :N_ANGLES], translation=q[:, N_ANGLES:], joints=joints, region_residual=F,
                       edge_residual=D)
+
+
+def local_linear(values, frame_index, sigma_frames: float) -> np.ndarray:
+    """Zero-phase smoothing of a track's rows: each row of ``values`` (T, D) replaced by
+    the value at its frame of the line fitted, by least squares, to the rows within
+    3 ``sigma_frames`` frames of it, weighted by a Gaussian of their distance in frames
+    (``frame_index`` (T,), increasing; gaps are kept as distances).
+
+    Where the neighbours lie on both sides evenly this is the Gaussian-weighted mean (a
+    Gaussian filter); at the ends and beside gaps the fitted line keeps a steady motion
+    where a one-sided mean would pull it back (no lag, no bias on a straight run).  A row
+    with no neighbour stays as it is.  NumPy, O(T x sigma): written here because the
+    ends and gaps need the local line, which SciPy's Gaussian filter does not fit.
+    """
+    y = np.asarray(values, np.float64)
+    f = np.asarray(frame_index, np.float64)
+    if y.ndim != 2 or f.shape != (y.shape[0],):
+        raise ValueError(f"values (T, D) and frame_index (T,) needed, got {y.shape} and {f.shape}")
+    if not (math.isfinite(sigma_frames) and sigma_frames >= 0):
+        raise ValueError(f"sigma_frames must be a finite number >= 0, got {sigma_frames!r}")
+    if len(f) > 1 and not np.all(np.diff(f) > 0):
+        raise ValueError("frame_index must increase")
+    T = y.shape[0]
+    if sigma_frames == 0 or T < 2:
+        return y.copy()
+    reach = 3.0 * sigma_frames
+    K = int(min(T - 1, math.ceil(reach)))  # rows at most K apart can be within reach (frames increase)
+    s0 = np.zeros(T)
+    s1 = np.zeros(T)
+    s2 = np.zeros(T)
+    t0 = np.zeros_like(y)
+    t1 = np.zeros_like(y)
+    for k in range(-K, K + 1):
+        i = np.arange(max(0, -k), min(T, T - k))  # rows i and i + k
+        d = f[i + k] - f[i]
+        w = np.where(np.abs(d) <= reach, np.exp(-0.5 * (d / sigma_frames) ** 2), 0.0)
+        s0[i] += w
+        s1[i] += w * d
+        s2[i] += w * d * d
+        t0[i] += w[:, None] * y[i + k]
+        t1[i] += (w * d)[:, None] * y[i + k]
+    det = s0 * s2 - s1 * s1
+    line = det > 1e-9 * np.maximum(s0 * s2, 1e-300)
+    safe = np.where(line, det, 1.0)
+    fitted = (s2[:, None] * t0 - s1[:, None] * t1) / safe[:, None]
+    return np.where(line[:, None], fitted, t0 / s0[:, None])
+
+
+def smooth_track_offline(track, sigma_frames: float, *, model: BodyModel | None = None):
+    """A new :class:`jaxmocap.track.Track`: ``track``'s angles and translations smoothed
+    by :func:`local_linear` over its frames (``frame_index``), the angles kept inside
+    Table 2-1, the joints by forward kinematics with the track's shape.  The residuals,
+    the seconds, the calibration and the particle filter's covariances are the
+    tracker's, kept as they were (they describe its own estimates).  ``sigma_frames``
+    0 returns the track unchanged."""
+    import dataclasses as dc
+
+    if sigma_frames == 0 or track.n_frames < 2:
+        return track
+    model = model or default_model()
+    a = np.clip(local_linear(track.angles, track.frame_index, sigma_frames), ANGLE_MIN_RAD, ANGLE_MAX_RAD)
+    t = local_linear(track.translation, track.frame_index, sigma_frames)
+    # the batch padded to a power of two (the last pose repeated), so that tracks of
+    # different lengths share the forward kinematics' compiled program
+    T = track.n_frames
+    pad = max(64, 1 << (T - 1).bit_length()) - T
+    a_pad = np.concatenate([a, np.repeat(a[-1:], pad, 0)])
+    t_pad = np.concatenate([t, np.repeat(t[-1:], pad, 0)])
+    joints = np.asarray(_joints_batch(jnp.asarray(a_pad, jnp.float32), jnp.asarray(t_pad, jnp.float32),
+                                      jnp.asarray(track.shape, jnp.float32), proportions=model.proportions),
+                        np.float64)[:T]
+    return dc.replace(track, angles=a, translation=t, joints=joints)

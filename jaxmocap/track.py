@@ -16,6 +16,7 @@ camera's frame, in mm (the camera frame does not depend on the resolution).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import Sequence as Seq
 
@@ -83,10 +84,26 @@ class TrackerConfig:
     #: clips, the smallest of those tried that keeps the arms' jitter within 1.5 times the
     #: truth's (experiments/README.md, "Output smoothing")
     output_smoothing: float = 0.5
+    #: zero-phase smoothing of a whole tracked sequence (an extension, for offline
+    #: work): :func:`track`, which has every frame, reports the tracker's estimates
+    #: smoothed by a local line fitted with Gaussian weights of this standard deviation
+    #: in frames (:func:`jaxmocap.smooth.local_linear`) in place of the causal
+    #: ``output_smoothing``, which stays what a :class:`Session` reports frame by frame
+    #: (live avatars, the command line's streams).  0 = the causal output.  1 frame
+    #: chosen on the development set's validation clips (the registration's estimates,
+    #: first 60 frames: root-relative error 163.1 mm, jitter 1.06x the truth's, against
+    #: 168.4 mm and 1.36x with the causal 0.5; sigma 0.5 / 1.5 / 2 / 3 frames 163.5 /
+    #: 163.2 / 163.7 / 165.5 mm), the least error of those tried (experiments/README.md,
+    #: "Offline smoothing")
+    offline_smoothing_frames: float = 1.0
     progress: bool = True
 
     def __post_init__(self):
         check_output_smoothing(self.output_smoothing, "TrackerConfig.output_smoothing")
+        s = self.offline_smoothing_frames
+        if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s >= 0):
+            raise ValueError(f"TrackerConfig.offline_smoothing_frames must be a number of frames >= 0 (0: the "
+                             f"causal output_smoothing), got {s!r}")
 
     def resolved_registration(self) -> RegistrationConfig:
         """The registration settings with ``time_budget_ms`` turned into iteration counts
@@ -253,7 +270,8 @@ class Session:
         self._background = background
         self._start = (initial_pose, shape)
         self.state = None
-        self.estimates: list[FrameEstimate] = []
+        self.estimates: list[FrameEstimate] = []  # as reported (output_smoothing)
+        self.raw_estimates: list[FrameEstimate] = []  # the tracker's own
         self.frame_index: list[int] = []
         self.pushed = 0  # frames pushed so far
         self._start_problem: str | None = None  # why the last frame tried could not start
@@ -372,7 +390,9 @@ class Session:
                     self.frontend.forget_subject()
                 return None
         self.state, est = self.tracker.step(self.state, observation)
-        est = self._smoothed(est)._replace(seconds=time.perf_counter() - t0)
+        seconds = time.perf_counter() - t0
+        self.raw_estimates.append(est._replace(seconds=seconds))
+        est = self._smoothed(est)._replace(seconds=seconds)
         self.estimates.append(est)
         self.frame_index.append(self.pushed - 1)
         return est
@@ -397,12 +417,21 @@ class Session:
     def calibration(self) -> dict | None:
         return None if self.state is None else self.state.calibration
 
-    def track(self) -> Track:
-        """The frames tracked so far (``config`` shows the iteration counts used)."""
+    def track(self, offline_smoothing_frames: float = 0.0) -> Track:
+        """The frames tracked so far (``config`` shows the iteration counts used): as
+        reported frame by frame, or with ``offline_smoothing_frames`` > 0 the tracker's
+        own estimates smoothed over the whole sequence
+        (:func:`jaxmocap.smooth.smooth_track_offline`)."""
         shape = self.shape if self.shape is not None else np.ones((8, 3))
         config = dataclasses.replace(self.config, registration=self.config.resolved_registration())
-        return Track.from_estimates(self.estimates, shape=shape, camera=self.camera, config=config,
-                                    calibration=self.calibration, frame_index=self.frame_index)
+        if not offline_smoothing_frames:
+            return Track.from_estimates(self.estimates, shape=shape, camera=self.camera, config=config,
+                                        calibration=self.calibration, frame_index=self.frame_index)
+        from .smooth import smooth_track_offline
+
+        raw = Track.from_estimates(self.raw_estimates, shape=shape, camera=self.camera, config=config,
+                                   calibration=self.calibration, frame_index=self.frame_index)
+        return smooth_track_offline(raw, offline_smoothing_frames, model=self.model)
 
 
 def track(
@@ -454,6 +483,7 @@ def track(
         from tqdm.auto import tqdm
 
         it = tqdm(it, desc="tracking", unit="frame", leave=False)
+    smoothing = config.offline_smoothing_frames
     for i in it:
         try:
             if observations is None:
@@ -461,13 +491,14 @@ def track(
             else:
                 session.push_observation(observations[i])
         except KeyboardInterrupt:
-            raise TrackingError(f"interrupted at frame {i}; {i} frames tracked", session.track(), i, True) from None
+            raise TrackingError(f"interrupted at frame {i}; {i} frames tracked", session.track(smoothing), i,
+                                True) from None
         except FloatingPointError:
             raise TrackingError(f"registration of frame {i} produced NaN; {i} frames tracked are in .partial",
-                                session.track(), i) from None
+                                session.track(smoothing), i) from None
         except Exception as e:  # keep what was tracked
             if not session.estimates:
                 raise  # the first frame (front end, calibration, bad settings): nothing was tracked
             raise TrackingError(f"tracking failed at frame {i} ({type(e).__name__}: {e}); "
-                                f"{i} frames tracked are in .partial", session.track(), i) from e
-    return session.track()
+                                f"{i} frames tracked are in .partial", session.track(smoothing), i) from e
+    return session.track(smoothing)

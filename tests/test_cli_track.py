@@ -96,7 +96,9 @@ def seq_path(seq, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def run(seq_path, tmp_path_factory):
-    """One real tracking run of the sequence with --out and --stream (a BapClient receiving)."""
+    """One real tracking run of the sequence with --out and --stream (a BapClient receiving),
+    its files with the causal smoothing the stream gets (--offline-smoothing 0), so that
+    they hold what was streamed."""
     out = tmp_path_factory.mktemp("run") / "out"
     port = _free_port()
     received, errors = [], []
@@ -120,7 +122,7 @@ def run(seq_path, tmp_path_factory):
     th.start()
     t0 = time.perf_counter()
     rc, stdout, stderr = main(["track", seq_path, "--out", out, "--stream", f"127.0.0.1:{port}",
-                               "--stream-wait", "1", "--initial-pose", seq_path, *FEW])
+                               "--stream-wait", "1", "--initial-pose", seq_path, "--offline-smoothing", "0", *FEW])
     wall = time.perf_counter() - t0
     th.join(30)
     return dict(rc=rc, stdout=stdout, stderr=stderr, out=out, header=received[:1], frames=received[1:],
@@ -249,8 +251,9 @@ def test_particle_filter_runs_live_and_gives_the_poses_of_track(seq, seq_path, t
     assert d["config"]["particle_filter"]["n_particles"] == 48
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
+        # a camera's files get the causal smoothing: track() gives it with the offline one off
         ref = jm.track(frames[np.minimum(idx, len(frames) - 1)], camera=camera, background=frames[:N_BG],
-                       config=cfg, initial_pose=start)
+                       config=dataclasses.replace(cfg, offline_smoothing_frames=0.0), initial_pose=start)
     a, t = _poses(d)
     assert np.abs(ref.angles - a).max() < 1e-5 and np.abs(ref.translation - t).max() < 1e-2
     # the track.json holds the settings the run used, and reads back as --config
@@ -302,12 +305,37 @@ def test_eval_passes_every_tracker_option_on(seq_path, tmp_path, fake_tracker):
     fake = fake_tracker()
     rc, _, err = main(["eval", seq_path, "--max-frames", "2", "--no-progress", "--out", tmp_path / "o",
                        "--first-pose", "cactus", "--region-iters", "7", "--working-size", "80x60",
-                       "--output-smoothing", "0"])
+                       "--output-smoothing", "0", "--offline-smoothing", "2"])
     assert rc == 0, err
     cfg = fake.configs[0]
+    assert cfg.offline_smoothing_frames == 2.0
     assert cfg.calibration.start_pose == "cactus" and cfg.registration.region_iters == 7
     assert cfg.working_size == (80, 60) and cfg.output_smoothing == 0.0
     assert json.loads((tmp_path / "o" / "track.json").read_text())["n_frames"] == 2
+
+
+def test_files_from_a_sequence_get_the_offline_smoothing_and_the_stream_the_causal_one(seq_path, tmp_path,
+                                                                                           fake_tracker):
+    # the fake tracker raises the left arm steadily (0.05 rad a frame): the local line
+    # keeps a steady motion exactly, the causal smoothing lags behind it
+    from jaxmocap.io.trackfile import read_track_json
+
+    k = ANGLE_INDEX["l_shoulder_abduct"]
+    steps = {}
+    for offline in ("1.5", "0"):
+        fake_tracker()
+        out = tmp_path / f"o{offline}"
+        rc, _, err = main(["track", seq_path, "--max-frames", "4", "--no-progress", "--no-overlay", "--out", out,
+                           "--initial-pose", seq_path, "--output-smoothing", "0.5", "--offline-smoothing", offline])
+        assert rc == 0, err
+        steps[offline] = np.diff(read_track_json(out / "track.json")["angles"][:, k])
+    np.testing.assert_allclose(steps["1.5"], 0.05, atol=1e-6)
+    assert np.all(steps["0"] < 0.05 - 1e-3), steps["0"]  # lagging: (1 - s^k) x 0.05 a frame
+    for bad in ("-1", "x", "nan"):
+        with pytest.raises(SystemExit):
+            with contextlib.redirect_stderr(io.StringIO()) as e:
+                cli.main(["eval", str(seq_path), "--offline-smoothing", bad])
+        assert "--offline-smoothing" in e.getvalue(), (bad, e.getvalue())
 
 
 def test_a_bad_output_smoothing_is_refused_with_the_configs_range(seq_path):
@@ -441,7 +469,7 @@ def test_image_folder_tracks_like_the_sequence_file(seq, seq_path, tmp_path, run
     (folder / "notes.txt").write_text("not an image")
     out = tmp_path / "out"
     rc, _, err = main(["track", folder, "--background", N_BG, "--fps", 10, "--out", out, "--no-progress",
-                       "--initial-pose", seq_path, *FEW])
+                       "--initial-pose", seq_path, "--offline-smoothing", "0", *FEW])  # as the run's
     assert rc == 0, err
     d = _json(dict(out=out))
     assert [f["frame"] for f in d["frames"]] == list(range(N_BG, N_BG + T))

@@ -225,3 +225,63 @@ def test_refine_sequence_keeps_the_silhouette_fit_and_lowers_jitter():
     assert e1["root_relative_mm"] <= e0["root_relative_mm"], (e0["root_relative_mm"], e1["root_relative_mm"])
     np.testing.assert_allclose(out.joints, joints_of(q1), atol=1e-3)
     assert np.isfinite(out.region_residual).all() and np.isfinite(out.edge_residual).all()
+
+
+# ---------------------------------------------------------------------------
+# The offline zero-phase smoothing (local_linear, TrackerConfig.offline_smoothing_frames)
+# ---------------------------------------------------------------------------
+
+
+def test_local_linear_is_the_gaussian_filter_inside_an_even_run():
+    from scipy.ndimage import gaussian_filter1d
+
+    from jaxmocap.smooth import local_linear
+
+    y = np.random.default_rng(3).standard_normal((80, 5)).cumsum(0)
+    for sigma in (0.7, 1.0, 2.0):  # where scipy's radius, round(3 sigma), is floor(3 sigma) as ours
+        ours = local_linear(y, np.arange(80), sigma)
+        ref = gaussian_filter1d(y, sigma, axis=0, truncate=3.0, mode="nearest")
+        r = int(np.floor(3 * sigma))  # the rows whose window lies wholly inside
+        np.testing.assert_allclose(ours[r:-r], ref[r:-r], atol=1e-9, err_msg=str(sigma))
+        assert np.abs(ours[:r] - ref[:r]).max() > 1e-6  # at the ends they differ: the line, not the mean
+
+
+def test_local_linear_keeps_a_steady_motion_at_the_ends_and_across_gaps():
+    from jaxmocap.smooth import local_linear
+
+    f = np.array([0, 1, 2, 3, 7, 8, 9, 10, 11, 30, 31])  # gaps, and a frame alone far away
+    f = np.concatenate([f, [60]])
+    y = np.stack([2.0 + 0.3 * f, -1.0 * f, np.full(len(f), 5.0)], 1)
+    for sigma in (0.5, 1.0, 3.0):
+        np.testing.assert_allclose(local_linear(y, f, sigma), y, atol=1e-9)
+    # a one-sided Gaussian mean would lag there: the first row pulled towards later ones
+    w = np.exp(-0.5 * (f[:4] / 1.0) ** 2)
+    assert abs((w @ y[:4, 0]) / w.sum() - y[0, 0]) > 0.1
+
+
+def test_local_linear_lowers_jitter_without_lag():
+    from jaxmocap.smooth import local_linear
+
+    t = np.arange(120)
+    truth = np.stack([np.sin(2 * np.pi * t / 50), np.cos(2 * np.pi * t / 37)], 1)
+    y = truth + 0.1 * np.random.default_rng(0).standard_normal(truth.shape)
+    s = local_linear(y, t, 1.5)
+    jitter = lambda x: np.linalg.norm(np.diff(x, 2, axis=0), axis=1).mean()  # noqa: E731
+    assert jitter(s) < 0.25 * jitter(y)
+    assert np.abs(s - truth).mean() < 0.6 * np.abs(y - truth).mean()
+    # no lag: the smoothed motion's best alignment with the truth is at shift 0
+    err = [np.abs(s[5 + k:-5 + k or None] - truth[5:-5]).mean() for k in (-2, -1, 0, 1, 2)]
+    assert int(np.argmin(err)) == 2, err
+
+
+def test_local_linear_bad_input_and_zero_sigma():
+    from jaxmocap.smooth import local_linear
+
+    y = np.ones((4, 2))
+    np.testing.assert_array_equal(local_linear(y, np.arange(4), 0.0), y)
+    with pytest.raises(ValueError, match="increase"):
+        local_linear(y, np.array([0, 2, 1, 3]), 1.0)
+    with pytest.raises(ValueError, match="sigma_frames"):
+        local_linear(y, np.arange(4), -1.0)
+    with pytest.raises(ValueError, match=r"\(T, D\)"):
+        local_linear(y, np.arange(3), 1.0)

@@ -380,6 +380,43 @@ def test_error_anatomy_of_a_perfect_track_is_zero():
     assert error_anatomy.image_table(rows).splitlines()[-1].split(" | ")[2:5] == ["+1.5", "7.5%", "2.0%"]
 
 
+def test_offline_smoothing_scores_saved_tracks_under_each_setting(tmp_path, capsys):
+    import json
+
+    import numpy as np
+    import offline_smoothing
+
+    import jaxmocap as jm
+    from jaxmocap.synth import make_sequence
+
+    seq = make_sequence("joy", seed=0, width=160, height=120, n_frames=24, n_background=1)
+    (tmp_path / "devset" / "clips").mkdir(parents=True)
+    jm.save_sequence(tmp_path / "devset" / "clips" / "c.npz", seq)
+    # the truth's poses with noise, as a tracker's saved estimates
+    rng = np.random.default_rng(0)
+    noisy = np.clip(seq.angles + 0.05 * rng.standard_normal(seq.angles.shape), jm.ANGLE_MIN_RAD, jm.ANGLE_MAX_RAD)
+    tracks = tmp_path / "tracks"
+    tracks.mkdir()
+    np.savez(tracks / "c.npz", angles=noisy, translation=seq.translation, shape=np.asarray(jm.default_shape()),
+             frame_index=np.arange(24))
+    out = tmp_path / "r.json"
+    assert offline_smoothing.main(["--devset", str(tmp_path / "devset"), "--tracks", str(tracks), "--sigmas", "1,2",
+                                   "--causal", "0.5", "--out", str(out)]) == 0
+    rows = {(r["kind"], r["value"]): r for r in json.loads(out.read_text())["rows"]}
+    assert set(rows) == {("none", 0.0), ("causal", 0.5), ("offline", 1.0), ("offline", 2.0)}
+    # the model is the avatar's stand-in here, so the error is not zero; smoothing white
+    # noise lowers the jitter, the offline one without the causal one's lag
+    jit = {k: r["jitter_mm"] for k, r in rows.items()}
+    assert jit[("offline", 2.0)] < jit[("offline", 1.0)] < jit[("none", 0.0)]
+    assert jit[("causal", 0.5)] < jit[("none", 0.0)]
+    assert rows[("offline", 1.0)]["root_relative_mm"] < rows[("causal", 0.5)]["root_relative_mm"]
+    # the causal setting is the Session's recursion
+    ref = offline_smoothing.causal(noisy, 0.5)
+    assert np.allclose(ref[1], 0.5 * noisy[1] + 0.5 * noisy[0]) and np.allclose(ref[0], noisy[0])
+    printed = capsys.readouterr().out
+    assert "| offline sigma = 1 frames |" in printed and "| causal s = 0.5 |" in printed
+
+
 def test_mediapipe_keypoints_writes_a_file_that_track_reads(tmp_path):
     import numpy as np
 

@@ -17,13 +17,14 @@ PF = dataclasses.replace(FAST, particle_filter=ParticleFilterConfig(n_particles=
 #: and luminance_threshold)
 THESIS_FRONTEND = jm.FrontendConfig(new_edge_gradient=0.0, luminance_threshold=0.0)
 #: and the registration (before RegistrationConfig.pose_prior_weight), its estimates as
-#: they are (before TrackerConfig.output_smoothing)
-GOLDEN_FAST = dataclasses.replace(FAST, frontend=THESIS_FRONTEND, output_smoothing=0.0, registration=dataclasses.replace(
-    FAST.registration, pose_prior_weight=0.0))
+#: they are (before TrackerConfig.output_smoothing and offline_smoothing_frames)
+GOLDEN_FAST = dataclasses.replace(FAST, frontend=THESIS_FRONTEND, output_smoothing=0.0, offline_smoothing_frames=0.0,
+                                  registration=dataclasses.replace(FAST.registration, pose_prior_weight=0.0))
 #: and the filter (before the ablation's defaults: partitioned sampling on, no moves, no prior)
 GOLDEN_FILTER = ParticleFilterConfig.thesis(n_particles=48)
 GOLDEN_PF = dataclasses.replace(PF, particle_filter=GOLDEN_FILTER, frontend=THESIS_FRONTEND,
-                                registration=GOLDEN_FAST.registration, output_smoothing=0.0)
+                                registration=GOLDEN_FAST.registration, output_smoothing=0.0,
+                                offline_smoothing_frames=0.0)
 GOLDEN = Path(__file__).parent / "data" / "golden_tracks.npz"
 
 
@@ -297,3 +298,37 @@ def test_output_smoothing_reports_the_smoothed_estimates_and_tracks_as_before(se
     for bad in (-0.1, 1.0, True, "0.5"):
         with pytest.raises(ValueError, match="output_smoothing"):
             TrackerConfig(output_smoothing=bad)
+
+
+def test_offline_smoothing_reports_the_estimates_smoothed_over_the_sequence(seq, tracked):
+    # track() has every frame: it reports the tracker's own estimates (the unsmoothed
+    # track) smoothed by the local line, whatever the causal setting; a Session fed
+    # frame by frame still reports the causal output
+    from jaxmocap.smooth import local_linear
+
+    sigma = 1.0
+    cfg = dataclasses.replace(GOLDEN_FAST, output_smoothing=0.5, offline_smoothing_frames=sigma)
+    init = (seq.angles[0], seq.translation[0])
+    offline = track(seq.frames, camera=seq.camera, background=seq.background, config=cfg, initial_pose=init)
+    expect = np.clip(local_linear(tracked.angles, tracked.frame_index, sigma), jm.ANGLE_MIN_RAD, jm.ANGLE_MAX_RAD)
+    np.testing.assert_allclose(offline.angles, expect, atol=1e-9)
+    np.testing.assert_allclose(offline.translation, local_linear(tracked.translation, tracked.frame_index, sigma),
+                               atol=1e-9)
+    np.testing.assert_array_equal(offline.region_residual, tracked.region_residual)
+    fk = np.stack([np.asarray(jm.joints_cam_mm(a.astype(np.float32), t.astype(np.float32),
+                                               offline.shape.astype(np.float32)))
+                   for a, t in zip(offline.angles, offline.translation)])
+    np.testing.assert_allclose(offline.joints, fk, atol=1e-3)
+    jitter = lambda j: np.linalg.norm(np.diff(j, 2, axis=0), axis=-1).mean()  # noqa: E731
+    assert jitter(offline.joints) < 0.8 * jitter(tracked.joints)
+    session = Session(camera=seq.camera, background=seq.background, config=cfg, initial_pose=init)
+    for frame in seq.frames:
+        session.push(frame)
+    causal = tracked.angles.copy()
+    for k in range(1, len(causal)):
+        causal[k] = 0.5 * tracked.angles[k] + 0.5 * causal[k - 1]
+    np.testing.assert_allclose(session.track().angles, causal, atol=1e-9)
+    np.testing.assert_allclose(session.track(sigma).angles, offline.angles, atol=1e-12)
+    for bad in (-1.0, float("nan"), True, "1"):
+        with pytest.raises(ValueError, match="offline_smoothing_frames"):
+            TrackerConfig(offline_smoothing_frames=bad)

@@ -96,6 +96,17 @@ def _smoothing(text):
     return v
 
 
+def _offline_smoothing(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--offline-smoothing must be a number of frames, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"--offline-smoothing must be a number of frames >= 0 (0: the causal "
+                                         f"--output-smoothing), got {text!r}")
+    return v
+
+
 # ---------------------------------------------------------------------------
 # Tracker configuration
 # ---------------------------------------------------------------------------
@@ -126,6 +137,11 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
                    help="causal smoothing of the reported pose: each frame's output is (1 - S) x the estimate + S x "
                    f"the previous output (default {TrackerConfig.output_smoothing}; 0 = the estimates as they are; "
                    "tracking is unchanged)")
+    g.add_argument("--offline-smoothing", type=_offline_smoothing, default=None, metavar="SIGMA",
+                   help="zero-phase smoothing of the files written from a video, images or a sequence (BVH, BAP, "
+                   "track.json/csv): the estimates smoothed over the whole run by a local line with Gaussian weights "
+                   f"of SIGMA frames (default {TrackerConfig.offline_smoothing_frames}; 0 = the causal "
+                   "--output-smoothing, which the overlay, the stream and a camera's files always get)")
     g.add_argument("--first-pose", choices=("hanging",) + tuple(START_POSES), default=None,
                    help="the pose the subject takes in the first frame, where the calibration's pose search starts: "
                    "hanging (default: arms down, as the gestures start) or cactus (upper arms sideways, forearms up: "
@@ -208,6 +224,8 @@ def tracker_config(args) -> TrackerConfig:
         top["working_size"] = parse_size(args.working_size)
     if args.output_smoothing is not None:
         top["output_smoothing"] = args.output_smoothing
+    if args.offline_smoothing is not None:
+        top["offline_smoothing_frames"] = args.offline_smoothing
     if args.time_budget_ms is not None:
         if args.region_iters is not None or args.edge_iters is not None:
             raise ValueError("give either --time-budget-ms or --region-iters/--edge-iters, not both")

@@ -335,8 +335,11 @@ def track_source(source: Source, session: Session, sinks: Sequence[Sink] = (), *
         caught += [w for w in getattr(source, "warnings", []) if w not in caught]
         for msg in caught:
             note(f"warning: {msg}")
-    outcome = Outcome(session.track(), np.asarray(indices, np.int64), np.asarray(times, np.float64), status, error,
-                      caught, time.perf_counter() - t0, source, session)
+    # the files written from the whole track get the offline smoothing (a video, images,
+    # a sequence: every frame is at hand); per-frame outputs and a camera's the causal one
+    smoothing = 0.0 if source.live else session.config.offline_smoothing_frames
+    outcome = Outcome(session.track(smoothing), np.asarray(indices, np.int64), np.asarray(times, np.float64), status,
+                      error, caught, time.perf_counter() - t0, source, session)
     failed = []
     for s in sinks:
         try:
