@@ -165,12 +165,13 @@ class _RecordingSession:
 
     def __init__(self):
         self.pushed = []
+        self.config = jm.TrackerConfig()
 
     def push(self, image, keypoints=None):
         self.pushed.append(None if keypoints is None else np.asarray(keypoints))
         return None  # "no face yet": track_source goes on to the next frame
 
-    def track(self):
+    def track(self, offline_smoothing_frames=0.0):
         return None
 
 
