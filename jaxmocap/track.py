@@ -460,6 +460,9 @@ def track(
     :data:`jaxmocap.keypoints.KEYPOINT_JOINTS` at the frames' size, for example
     :func:`jaxmocap.keypoints.from_mediapipe` of MediaPipe Pose's landmarks; the
     trackers add their reprojection term to the costs (:mod:`jaxmocap.keypoints`).
+    The poses returned are the tracker's estimates smoothed over the whole sequence
+    (``config.offline_smoothing_frames``; 0: the causal ``output_smoothing`` a
+    :class:`Session` reports frame by frame); the residuals are the estimates' own.
     Raises :class:`TrackingError` (``partial``: the frames tracked before) when a later
     frame fails or on Ctrl-C; what fails at the first frame (no face, the calibration,
     bad settings) is raised as it is.
