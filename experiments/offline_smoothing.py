@@ -38,23 +38,23 @@ def causal(values: np.ndarray, s: float) -> np.ndarray:
 
 def smoothed_joints(track: dict, setting: tuple[str, float]) -> np.ndarray:
     """(T, J, 3) mm: the joints of ``track`` (a saved track's arrays) with its angles and
-    translations smoothed by ``setting``: ("none", 0), ("causal", s) or ("offline", sigma)."""
-    import jax.numpy as jnp
-
+    translations smoothed by ``setting``: ("none", 0), ("causal", s) or ("offline", sigma),
+    the last as :func:`jaxmocap.track` reports it (:func:`jaxmocap.smooth.smooth_track_offline`)."""
     import jaxmocap as jm
-    from jaxmocap.body import ANGLE_MAX_RAD, ANGLE_MIN_RAD
-    from jaxmocap.smooth import _joints_batch, local_linear
+    from jaxmocap.smooth import joints_of_poses, smooth_track_offline
 
     kind, v = setting
-    a, t, f = track["angles"], track["translation"], track["frame_index"]
+    a, t = track["angles"], track["translation"]
     if kind == "causal":
         a, t = causal(a, v), causal(t, v)
-    elif kind == "offline":
-        a = np.clip(local_linear(a, f, v), ANGLE_MIN_RAD, ANGLE_MAX_RAD)
-        t = local_linear(t, f, v)
-    return np.asarray(_joints_batch(jnp.asarray(a, jnp.float32), jnp.asarray(t, jnp.float32),
-                                    jnp.asarray(track["shape"], jnp.float32),
-                                    proportions=jm.default_model().proportions), np.float64)
+    joints = joints_of_poses(a, t, track["shape"])
+    if kind != "offline":
+        return joints
+    T = len(a)
+    tr = jm.Track(angles=a, translation=t, joints=joints, region_residual=np.zeros(T), edge_residual=np.zeros(T),
+                  seconds=np.zeros(T), shape=track["shape"], camera=jm.Camera.default(),
+                  frame_index=track["frame_index"])
+    return smooth_track_offline(tr, v).joints  # sigma 0 keeps the track's own joints
 
 
 def score(track: dict, seq, setting) -> dict:

@@ -432,13 +432,19 @@ def smooth_track_offline(track, sigma_frames: float, *, model: BodyModel | None 
     model = model or default_model()
     a = np.clip(local_linear(track.angles, track.frame_index, sigma_frames), ANGLE_MIN_RAD, ANGLE_MAX_RAD)
     t = local_linear(track.translation, track.frame_index, sigma_frames)
-    # the batch padded to a power of two (the last pose repeated), so that tracks of
-    # different lengths share the forward kinematics' compiled program
-    T = track.n_frames
+    return dc.replace(track, angles=a, translation=t, joints=joints_of_poses(a, t, track.shape, model=model))
+
+
+def joints_of_poses(angles, translation, shape, *, model: BodyModel | None = None) -> np.ndarray:
+    """(T, J, 3) mm: the joints (camera frame) of poses ``angles`` (T, 20) and
+    ``translation`` (T, 3) with ``shape`` (8, 3), by one batched forward kinematics.  The
+    batch is padded to a power of two (the last pose repeated), so that tracks of
+    different lengths share its compiled program."""
+    model = model or default_model()
+    a, t = np.asarray(angles), np.asarray(translation)
+    T = len(a)
     pad = max(64, 1 << (T - 1).bit_length()) - T
     a_pad = np.concatenate([a, np.repeat(a[-1:], pad, 0)])
     t_pad = np.concatenate([t, np.repeat(t[-1:], pad, 0)])
-    joints = np.asarray(_joints_batch(jnp.asarray(a_pad, jnp.float32), jnp.asarray(t_pad, jnp.float32),
-                                      jnp.asarray(track.shape, jnp.float32), proportions=model.proportions),
-                        np.float64)[:T]
-    return dc.replace(track, angles=a, translation=t, joints=joints)
+    return np.asarray(_joints_batch(jnp.asarray(a_pad, jnp.float32), jnp.asarray(t_pad, jnp.float32),
+                                    jnp.asarray(shape, jnp.float32), proportions=model.proportions), np.float64)[:T]

@@ -43,6 +43,13 @@ def check_output_smoothing(s, what: str = "output_smoothing") -> None:
         raise ValueError(f"{what} must be a number in [0, 1) (0: no smoothing), got {s!r}")
 
 
+def check_offline_smoothing(s, what: str = "offline_smoothing_frames") -> None:
+    """Raise ValueError unless ``s`` is a finite number of frames >= 0 (0: the causal
+    output smoothing)."""
+    if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s >= 0):
+        raise ValueError(f"{what} must be a number of frames >= 0 (0: the causal output_smoothing), got {s!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrackerConfig:
     """Which tracker and its settings (thesis defaults).
@@ -100,10 +107,7 @@ class TrackerConfig:
 
     def __post_init__(self):
         check_output_smoothing(self.output_smoothing, "TrackerConfig.output_smoothing")
-        s = self.offline_smoothing_frames
-        if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s >= 0):
-            raise ValueError(f"TrackerConfig.offline_smoothing_frames must be a number of frames >= 0 (0: the "
-                             f"causal output_smoothing), got {s!r}")
+        check_offline_smoothing(self.offline_smoothing_frames, "TrackerConfig.offline_smoothing_frames")
 
     def resolved_registration(self) -> RegistrationConfig:
         """The registration settings with ``time_budget_ms`` turned into iteration counts

@@ -19,7 +19,7 @@ from ..io.trackfile import TRACK_FORMAT, read_track_json
 from ..io.trackfile import config_to_json as config_to_dict
 from ..register import GradientConfig, RegistrationConfig
 from ..serialize import from_json
-from ..track import TrackerConfig, check_output_smoothing
+from ..track import TrackerConfig, check_offline_smoothing, check_output_smoothing
 
 __all__ = ["parse_size", "parse_intrinsics", "parse_frames_or_seconds", "add_tracker_options", "config_from_dict",
            "config_to_dict", "load_config_file", "tracker_config", "load_initial_pose"]
@@ -101,9 +101,10 @@ def _offline_smoothing(text):
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--offline-smoothing must be a number of frames, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"--offline-smoothing must be a number of frames >= 0 (0: the causal "
-                                         f"--output-smoothing), got {text!r}")
+    try:
+        check_offline_smoothing(v, "--offline-smoothing")  # the range TrackerConfig checks
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
     return v
 
 
