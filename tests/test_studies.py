@@ -215,6 +215,9 @@ def test_the_study_runs_on_a_local_ray_cluster(toy):
     assert len(run_study(make(3), out, ray_address="local")) == 3 and _ran(log) == []  # nothing redone
 
 
+# slow: `ray start` brings up a cluster of its own processes (about 24 s of the default
+# suite's 2 cores); the local cluster test above runs the same jobs through Ray
+@pytest.mark.slow
 def test_the_study_joins_a_running_ray_cluster_and_ships_the_jobs_module(toy):
     """`ray start --head` (a cluster of its own processes), then ``ray_address="auto"``:
     the jobs' module folder reaches the workers as Ray's working_dir."""
@@ -332,6 +335,8 @@ def test_error_anatomy_viterbi_finds_the_cheapest_path():
     assert tuple(error_anatomy.viterbi(unary, pair)) == best
 
 
+# slow: it renders and scores a synthetic clip through every column of the study (about 26 s)
+@pytest.mark.slow
 def test_error_anatomy_of_a_perfect_track_is_zero():
     import error_anatomy
     import jax.numpy as jnp
