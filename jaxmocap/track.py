@@ -428,14 +428,14 @@ class Session:
         (:func:`jaxmocap.smooth.smooth_track_offline`)."""
         shape = self.shape if self.shape is not None else np.ones((8, 3))
         config = dataclasses.replace(self.config, registration=self.config.resolved_registration())
+        estimates = self.raw_estimates if offline_smoothing_frames else self.estimates
+        tracked = Track.from_estimates(estimates, shape=shape, camera=self.camera, config=config,
+                                       calibration=self.calibration, frame_index=self.frame_index)
         if not offline_smoothing_frames:
-            return Track.from_estimates(self.estimates, shape=shape, camera=self.camera, config=config,
-                                        calibration=self.calibration, frame_index=self.frame_index)
+            return tracked
         from .smooth import smooth_track_offline
 
-        raw = Track.from_estimates(self.raw_estimates, shape=shape, camera=self.camera, config=config,
-                                   calibration=self.calibration, frame_index=self.frame_index)
-        return smooth_track_offline(raw, offline_smoothing_frames, model=self.model)
+        return smooth_track_offline(tracked, offline_smoothing_frames, model=self.model)
 
 
 def track(

@@ -84,28 +84,25 @@ def _positive_float(name):
     return f
 
 
-def _smoothing(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--output-smoothing must be a number, got {text!r}") from None
-    try:
-        check_output_smoothing(v, "--output-smoothing")  # the range TrackerConfig checks
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-    return v
+def _checked_number(name, what, check):
+    """An option's parser: a number (``what`` in the message) in the range ``check`` (the
+    one TrackerConfig applies to its field) accepts."""
+    def f(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}") from None
+        try:
+            check(v, name)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+        return v
+
+    return f
 
 
-def _offline_smoothing(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--offline-smoothing must be a number of frames, got {text!r}") from None
-    try:
-        check_offline_smoothing(v, "--offline-smoothing")  # the range TrackerConfig checks
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-    return v
+_smoothing = _checked_number("--output-smoothing", "a number", check_output_smoothing)
+_offline_smoothing = _checked_number("--offline-smoothing", "a number of frames", check_offline_smoothing)
 
 
 # ---------------------------------------------------------------------------
