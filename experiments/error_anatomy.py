@@ -47,8 +47,8 @@ aligned, as :func:`jaxmocap.evaluate.motion_errors`) of:
   and with the avatar's own (``F truth, its shape``), and the share of frames where the
   track scores below the truth with the track's shape (``track < truth``: the cost
   prefers the track's pose; above, the search fell short of the truth).  The track's
-  poses are its reported ones, so save tracks made with ``output_smoothing=0`` and
-  ``offline_smoothing_frames=0`` for this.
+  poses are its reported ones, so save tracks made with ``output_smoothing=0``,
+  ``offline_smoothing_frames=0`` and ``depth_lifting.weight=0`` for this.
 
 Writes ``--out`` (markdown, and the same as JSON beside it).  The tracks are read as
 ``accuracy.py --save-tracks`` writes them (``TRACKS/CLIP.npz``); the truth from the

@@ -89,10 +89,37 @@ def select_takes(files: list[str], excluded: set[str], per_group: int, seed: int
     return sorted(picked)
 
 
-def take_angles(mirror: Mirror, name: str, fps: float, yaw_deg: float) -> tuple[np.ndarray, dict]:
-    """The take's Table 2-1 angles (T, 20) rad at about ``fps``, and its retarget report."""
+def drawn_takes(mirror_dir, devset, per_group: int, seed: int) -> tuple[Mirror, list[str], set[str], list[str]]:
+    """(the mirror, its allowed files, the development set's takes among them, the takes
+    drawn: at most ``per_group`` per (dataset, content, style), none of the development
+    set's); says what it drew."""
+    mirror = Mirror(mirror_dir)
+    files = mirror.allowed_files()
+    excluded = devset_sources(devset)
+    takes = select_takes(files, excluded, per_group, seed)
+    print(f"{len(files)} allowed takes, {sum(f in excluded for f in files)} used by the development set left out "
+          f"({len(excluded)} sources), {len(takes)} drawn (at most {per_group} per group)", flush=True)
+    return mirror, files, excluded, takes
+
+
+def or_skipped(load, name: str, skipped: list[str]):
+    """``load()``, or None with the reason appended to ``skipped`` when the take is not in
+    the mirror (a partial snapshot) or cannot be used (too short)."""
+    try:
+        return load()
+    except FileNotFoundError:
+        skipped.append(f"{Path(name).name}: its content is not in the mirror (a partial snapshot)")
+    except ValueError as e:
+        skipped.append(f"{Path(name).name}: {str(e).removeprefix(name + ': ')}")
+    return None
+
+
+def take_motion(mirror: Mirror, name: str, fps: float, config):
+    """The take at about ``fps``, its length cut to a multiple of LENGTH_MULTIPLE frames,
+    retargeted onto the model with ``config`` (:class:`jaxmocap.retarget.RetargetConfig`):
+    a :class:`jaxmocap.retarget.Retargeted`."""
     from jaxmocap.io.bvh_read import read_bvh
-    from jaxmocap.retarget import RetargetConfig, retarget
+    from jaxmocap.retarget import retarget
 
     motion = read_bvh(mirror.read_text(name))
     step = max(1, int(round(motion.fps / fps)))
@@ -100,7 +127,15 @@ def take_angles(mirror: Mirror, name: str, fps: float, yaw_deg: float) -> tuple[
     if n < LENGTH_MULTIPLE:
         raise ValueError(f"{name}: too short ({motion.n_frames} frames)")
     motion = dataclasses.replace(motion, motion=motion.motion[::step][:n], frame_time=motion.frame_time * step)
-    r = retarget(motion, RetargetConfig(camera_yaw_deg=yaw_deg, remove_travel=False))  # travel moves no angle
+    return retarget(motion, config)
+
+
+def take_angles(mirror: Mirror, name: str, fps: float, yaw_deg: float) -> tuple[np.ndarray, dict]:
+    """The take's Table 2-1 angles (T, 20) rad at about ``fps``, and its retarget report."""
+    from jaxmocap.retarget import RetargetConfig
+
+    # the root's travel moves no angle
+    r = take_motion(mirror, name, fps, RetargetConfig(camera_yaw_deg=yaw_deg, remove_travel=False))
     return r.angles, r.report
 
 
@@ -130,26 +165,17 @@ def main(argv=None) -> int:
     from jaxmocap.prior import VARIANCE_FLOOR_RAD2, fit_prior, log_density, save
 
     t_start = time.perf_counter()
-    mirror = Mirror(args.mirror)
-    files = mirror.allowed_files()
-    excluded = devset_sources(args.devset)
-    takes = select_takes(files, excluded, args.takes_per_group, args.seed)
+    mirror, files, excluded, takes = drawn_takes(args.mirror, args.devset, args.takes_per_group, args.seed)
     n_excluded = sum(f in excluded for f in files)
-    print(f"{len(files)} allowed takes, {n_excluded} used by the development set left out "
-          f"({len(excluded)} sources), {len(takes)} drawn (at most {args.takes_per_group} per group)", flush=True)
 
     rng = np.random.default_rng([args.seed, 0x7A3])
     yaws_deg = rng.uniform(-MAX_YAW_DEG, MAX_YAW_DEG, size=len(takes))
     angles, used, skipped, errors_mm = [], [], [], []
     for i, (name, yaw) in enumerate(zip(takes, yaws_deg)):
-        try:
-            a, report = take_angles(mirror, name, args.fps, float(yaw))
-        except FileNotFoundError:
-            skipped.append(f"{Path(name).name}: its content is not in the mirror (a partial snapshot)")
+        got = or_skipped(lambda: take_angles(mirror, name, args.fps, float(yaw)), name, skipped)
+        if got is None:
             continue
-        except ValueError as e:
-            skipped.append(f"{Path(name).name}: {str(e).removeprefix(name + ': ')}")
-            continue
+        a, report = got
         angles.append(a)
         used.append(name)
         errors_mm.append(report["mean_error_mm"])

@@ -39,6 +39,7 @@ from .track import Session, Track, TrackerConfig, TrackingError, track
 from .costs import evaluate_poses
 from .calibrate import CalibrationConfig, calibrate
 from .filter import ParticleFilterConfig
+from .lifting import DepthLiftingConfig
 from .render import RenderConfig
 from . import keypoints
 from . import render

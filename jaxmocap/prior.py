@@ -53,6 +53,7 @@ import numpy as np
 from jax.scipy.special import logsumexp
 
 from .body import ANGLE_NAMES, N_ANGLES
+from .datafile import read_npz_with_meta
 
 __all__ = ["PosePrior", "log_density", "log_ratio_to_box", "fit_prior", "save", "load", "load_info",
            "VARIANCE_FLOOR_RAD2", "DEFAULT_PRIOR_FILE"]
@@ -188,19 +189,8 @@ def save(path, prior: PosePrior, info: dict | None = None) -> None:
 
 
 def _read(path) -> tuple[dict, dict]:
-    p = path if hasattr(path, "open") else Path(path)
-    try:
-        with p.open("rb") as f, np.load(f, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise FileNotFoundError(f"no pose prior at {path}; run experiments/fit_prior.py to fit one") from None
-    missing = {"weights", "means_rad", "precision_cholesky_per_rad", "meta_json"} - set(arrays)
-    if missing:
-        raise ValueError(f"{path} is not a pose prior file (no {', '.join(sorted(missing))})")
-    meta = json.loads(str(arrays.pop("meta_json")))
-    if meta.get("format") != _FORMAT:
-        raise ValueError(f"{path}: unknown pose prior format {meta.get('format')!r} (expected {_FORMAT!r})")
-    return arrays, meta
+    return read_npz_with_meta(path, required={"weights", "means_rad", "precision_cholesky_per_rad"},
+                              file_format=_FORMAT, what="pose prior", remedy="run experiments/fit_prior.py to fit one")
 
 
 def _checked_arrays(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

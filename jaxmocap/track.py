@@ -29,6 +29,7 @@ from .camera import Camera, working_camera
 from .evaluate import Errors, MistrackCriteria, joint_errors
 from .filter import ParticleFilterConfig
 from .frontend import FrontendConfig
+from .lifting import DepthLiftingConfig
 from .mesh import BodyModel, default_model
 from .observation import Observation
 from .register import RegistrationConfig
@@ -65,8 +66,11 @@ class TrackerConfig:
     the settings of ``calibration`` (:class:`~jaxmocap.calibrate.CalibrationConfig`).
     ``frontend``: the image front end's settings; ``render``: how poses are rendered
     and scored; ``mistrack``: when a frame counts as mistracked in the errors.
+    ``depth_lifting``: each frame's estimate has its elbows' and wrists' depths mixed
+    with those learned from motion capture for their image positions
+    (:mod:`jaxmocap.lifting`; None: the tracker's estimates as they are).
     ``output_smoothing``: the pose reported for each frame is the exponential smoothing
-    of the tracker's estimates (see the field).
+    of those estimates (see the field).
     """
 
     registration: RegistrationConfig = dataclasses.field(default_factory=RegistrationConfig)
@@ -82,6 +86,10 @@ class TrackerConfig:
     start_search_frames: int = 75
     render: RenderConfig = dataclasses.field(default_factory=RenderConfig)
     mistrack: MistrackCriteria = dataclasses.field(default_factory=MistrackCriteria)
+    #: the learned depth of the arms mixed into every frame's estimate, an output stage
+    #: (an extension, :func:`jaxmocap.lifting.lift_pose`): the tracker itself goes on from
+    #: its own estimates; the smoothings below smooth the lifted ones.  None: off
+    depth_lifting: DepthLiftingConfig | None = dataclasses.field(default_factory=DepthLiftingConfig)
     #: causal smoothing of the reported pose (an extension, for live avatars): each
     #: frame's output angles and translation are ``(1 - s) x`` the tracker's estimate
     #: ``+ s x`` the previous frame's output, the joints by forward kinematics (the
@@ -275,11 +283,16 @@ class Session:
         self._start = (initial_pose, shape)
         self.state = None
         self.estimates: list[FrameEstimate] = []  # as reported (output_smoothing)
-        self.raw_estimates: list[FrameEstimate] = []  # the tracker's own
+        self.raw_estimates: list[FrameEstimate] = []  # the tracker's own (depth-lifted), before output_smoothing
         self.frame_index: list[int] = []
         self.pushed = 0  # frames pushed so far
         self._start_problem: str | None = None  # why the last frame tried could not start
         self._keypointed = False  # keypoints were given with a frame
+        self._lifter = None
+        if self.config.depth_lifting is not None:
+            from .lifting import DepthLifter
+
+            self._lifter = DepthLifter.load_default()
 
     def push(self, image, keypoints=None) -> FrameEstimate | None:
         """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size (None: still
@@ -394,12 +407,27 @@ class Session:
                     self.frontend.forget_subject()
                 return None
         self.state, est = self.tracker.step(self.state, observation)
+        est = self._lifted(est)
         seconds = time.perf_counter() - t0
         self.raw_estimates.append(est._replace(seconds=seconds))
         est = self._smoothed(est)._replace(seconds=seconds)
         self.estimates.append(est)
         self.frame_index.append(self.pushed - 1)
         return est
+
+    def _lifted(self, est: FrameEstimate) -> FrameEstimate:
+        """The estimate with ``config.depth_lifting`` applied (the residuals and the
+        filter's joint covariance stay the tracker's)."""
+        c = self.config.depth_lifting
+        if c is None or not c.weight:
+            return est
+        from .lifting import lift_pose
+
+        a = lift_pose(self._lifter, est.angles, est.translation, self.state.shape, c.weight,
+                      proportions=self.model.key[0], neighbours=c.neighbours)
+        out = frame_estimate(self.model.key, a, est.translation, self.state.shape, est.region_residual,
+                             est.edge_residual)
+        return out._replace(joints_cov_mm2=est.joints_cov_mm2)
 
     def _smoothed(self, est: FrameEstimate) -> FrameEstimate:
         """The reported estimate: ``config.output_smoothing`` of the previous output

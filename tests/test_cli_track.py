@@ -305,10 +305,10 @@ def test_eval_passes_every_tracker_option_on(seq_path, tmp_path, fake_tracker):
     fake = fake_tracker()
     rc, _, err = main(["eval", seq_path, "--max-frames", "2", "--no-progress", "--out", tmp_path / "o",
                        "--first-pose", "cactus", "--region-iters", "7", "--working-size", "80x60",
-                       "--output-smoothing", "0", "--offline-smoothing", "2"])
+                       "--output-smoothing", "0", "--offline-smoothing", "2", "--depth-lifting", "0.5"])
     assert rc == 0, err
     cfg = fake.configs[0]
-    assert cfg.offline_smoothing_frames == 2.0
+    assert cfg.offline_smoothing_frames == 2.0 and cfg.depth_lifting.weight == 0.5
     assert cfg.calibration.start_pose == "cactus" and cfg.registration.region_iters == 7
     assert cfg.working_size == (80, 60) and cfg.output_smoothing == 0.0
     assert json.loads((tmp_path / "o" / "track.json").read_text())["n_frames"] == 2
@@ -317,7 +317,8 @@ def test_eval_passes_every_tracker_option_on(seq_path, tmp_path, fake_tracker):
 def test_files_from_a_sequence_get_the_offline_smoothing_and_the_stream_the_causal_one(seq_path, tmp_path,
                                                                                            fake_tracker):
     # the fake tracker raises the left arm steadily (0.05 rad a frame): the local line
-    # keeps a steady motion exactly, the causal smoothing lags behind it
+    # keeps a steady motion exactly, the causal smoothing lags behind it (the depth
+    # lifting off, which would move the arm by what motion capture says of its image)
     from jaxmocap.io.trackfile import read_track_json
 
     k = ANGLE_INDEX["l_shoulder_abduct"]
@@ -326,7 +327,8 @@ def test_files_from_a_sequence_get_the_offline_smoothing_and_the_stream_the_caus
         fake_tracker()
         out = tmp_path / f"o{offline}"
         rc, _, err = main(["track", seq_path, "--max-frames", "4", "--no-progress", "--no-overlay", "--out", out,
-                           "--initial-pose", seq_path, "--output-smoothing", "0.5", "--offline-smoothing", offline])
+                           "--initial-pose", seq_path, "--output-smoothing", "0.5", "--offline-smoothing", offline,
+                           "--depth-lifting", "0"])
         assert rc == 0, err
         steps[offline] = np.diff(read_track_json(out / "track.json")["angles"][:, k])
     np.testing.assert_allclose(steps["1.5"], 0.05, atol=1e-6)
@@ -345,6 +347,20 @@ def test_a_bad_output_smoothing_is_refused_with_the_configs_range(seq_path):
             with contextlib.redirect_stderr(io.StringIO()) as err:
                 cli.main(["eval", str(seq_path), "--output-smoothing", bad])
         assert "--output-smoothing" in err.getvalue() and says in err.getvalue(), (bad, err.getvalue())
+
+
+def test_depth_lifting_0_turns_it_off_and_a_bad_weight_is_refused(seq_path, tmp_path, fake_tracker):
+    fake = fake_tracker()
+    rc, _, err = main(["eval", seq_path, "--max-frames", "2", "--no-progress", "--initial-pose", seq_path,
+                       "--depth-lifting", "0"])
+    assert rc == 0, err
+    assert fake.configs[0].depth_lifting is None
+    for bad, says in (("1.5", "must be a number in [0, 1]"), ("-0.1", "must be a number in [0, 1]"),
+                      ("some", "must be a number, got 'some'")):
+        with pytest.raises(SystemExit):
+            with contextlib.redirect_stderr(io.StringIO()) as e:
+                cli.main(["eval", str(seq_path), "--depth-lifting", bad])
+        assert "--depth-lifting" in e.getvalue() and says in e.getvalue(), (bad, e.getvalue())
 
 
 @pytest.mark.slow

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..calibrate import START_POSES
+from ..lifting import DepthLiftingConfig, check_lifting_weight
 from ..io.sources import parse_frames_or_seconds
 from ..io.trackfile import TRACK_FORMAT, read_track_json
 from ..io.trackfile import config_to_json as config_to_dict
@@ -103,6 +104,7 @@ def _checked_number(name, what, check):
 
 _smoothing = _checked_number("--output-smoothing", "a number", check_output_smoothing)
 _offline_smoothing = _checked_number("--offline-smoothing", "a number of frames", check_offline_smoothing)
+_lifting = _checked_number("--depth-lifting", "a number", check_lifting_weight)
 
 
 # ---------------------------------------------------------------------------
@@ -131,6 +133,10 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--time-budget-ms", type=_positive_float("--time-budget-ms"), default=None, metavar="MS",
                    help="choose the region/edge iteration counts for this per-frame time budget from the "
                    "iteration-allocation curve (instead of --region-iters/--edge-iters)")
+    g.add_argument("--depth-lifting", type=_lifting, default=None, metavar="W",
+                   help="the share of the arms' depth learned from motion capture for their image positions in each "
+                   f"frame's reported pose (default {DepthLiftingConfig.weight}; 0 = the tracker's depths; tracking "
+                   "is unchanged)")
     g.add_argument("--output-smoothing", type=_smoothing, default=None, metavar="S",
                    help="causal smoothing of the reported pose: each frame's output is (1 - S) x the estimate + S x "
                    f"the previous output (default {TrackerConfig.output_smoothing}; 0 = the estimates as they are; "
@@ -220,6 +226,9 @@ def tracker_config(args) -> TrackerConfig:
         top["calibration"] = dataclasses.replace(cfg.calibration, start_pose=args.first_pose)
     if args.working_size is not None:
         top["working_size"] = parse_size(args.working_size)
+    if args.depth_lifting is not None:
+        lifting = cfg.depth_lifting or DepthLiftingConfig()
+        top["depth_lifting"] = dataclasses.replace(lifting, weight=args.depth_lifting) if args.depth_lifting else None
     if args.output_smoothing is not None:
         top["output_smoothing"] = args.output_smoothing
     if args.offline_smoothing is not None:

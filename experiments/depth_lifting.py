@@ -1,0 +1,163 @@
+"""How much of the lifted depth to mix into the tracker's poses
+(:class:`jaxmocap.lifting.DepthLiftingConfig`), measured on saved tracks.
+
+    python experiments/depth_lifting.py --tracks DIR --devset data/devset
+                                        [--weights 0.25,0.5,0.75,1] [--neighbours 30,100,170,300,1000]
+                                        [--out results/depth_lifting]
+
+``DIR`` holds the tracks of one tracker as ``accuracy.py --save-tracks`` writes them
+(``OUT/tracks/TRACKER/CLIP.npz``), tracked with the lifting off
+(``--variant NAME=registration:depth_lifting.weight=0``) so that each track is the tracker's
+own.  Every saved pose is lifted (:func:`jaxmocap.lifting.lift_pose`) at each weight and
+number of neighbours of the grid and scored against the clip's truth
+(:func:`jaxmocap.evaluate.motion_errors`): root-relative error of elbows and wrists, its
+depth part, the 2-D error and the jitter against the truth's; the mean over clips per
+setting, and per clip the tracker's and the best setting's, go to ``OUT/depth_lifting.md``
+and ``.json``.  The lifting is applied to the tracks as written, after the offline
+smoothing; in the tracker it comes before it (the smoothing of lifted poses), so the
+tracker's figures are measured again with ``accuracy.py``.
+
+Also ``--true-2d``: the bound, what the lifting alone gives from perfect image positions
+and the true body: each clip's true elbows and wrists moved along their camera rays to
+the lifted depths (:func:`jaxmocap.lifting.lift_depths`, every number of neighbours, no
+gate, no weight, no arm refit: the truth's own body is not the model's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def parse_list(text: str, cast, what: str) -> list:
+    try:
+        values = [cast(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"{what}: a comma-separated list, e.g. 0.25,0.5; got {text!r}") from None
+    if not values:
+        raise SystemExit(f"{what}: no values in {text!r}")
+    return values
+
+
+def lifted_joints(lifter, angles, translation, shape, weight: float, neighbours: int, proportions):
+    """The joints (T, 9, 3) mm of a track's poses after :func:`lift_pose`."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxmocap.body import joints_cam_mm
+    from jaxmocap.lifting import lift_pose
+
+    shape = jnp.asarray(shape, jnp.float32)
+    lifted = jax.vmap(lambda a, t: lift_pose(lifter, a, t, shape, weight, proportions=proportions,
+                                             neighbours=neighbours))(jnp.asarray(angles, jnp.float32),
+                                                                     jnp.asarray(translation, jnp.float32))
+    return np.asarray(jax.vmap(lambda a, t: joints_cam_mm(a, t, shape, proportions))(lifted, jnp.asarray(
+        translation, jnp.float32)), np.float64)
+
+
+def score(joints, truth, camera) -> dict:
+    from jaxmocap.evaluate import motion_errors
+
+    e = motion_errors(joints, truth, camera=camera)
+    return dict(root_relative_mm=float(e.root_relative_mm.mean()), depth_mm=float(e.root_relative_depth_mm.mean()),
+                image_px=float(np.nanmean(e.image_px)), jitter_ratio=float(e.jitter_mm / max(e.true_jitter_mm, 1e-9)))
+
+
+def lifted_truth(lifter, truth, neighbours: int) -> np.ndarray:
+    """The true joints (T, 9, 3) with the elbows and wrists moved along their rays to the
+    lifted depths (relative to the true shoulders, in the true arm lengths)."""
+    import jax.numpy as jnp
+
+    from jaxmocap.lifting import _DEPTH_IDX, arm_length_mm, lift_depths, lift_features
+
+    j = jnp.asarray(truth, jnp.float32)
+    rel = np.asarray(lift_depths(lifter, lift_features(j), neighbours), np.float64)
+    out = np.array(truth, np.float64)
+    z_m = out[:, [jm_index("l_shoulder"), jm_index("r_shoulder")], 2].mean(1)
+    z = z_m[:, None] + np.asarray(arm_length_mm(j), np.float64)[:, None] * rel
+    p = out[:, _DEPTH_IDX]
+    out[:, _DEPTH_IDX] = np.concatenate([p[..., :2] / p[..., 2:3] * z[..., None], z[..., None]], axis=-1)
+    return out
+
+
+def jm_index(name: str) -> int:
+    from jaxmocap.body import JOINT_INDEX
+
+    return JOINT_INDEX[name]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--tracks", required=True, metavar="DIR",
+                    help="saved tracks (accuracy.py --save-tracks) of one tracker")
+    ap.add_argument("--devset", default="data/devset", metavar="DIR", help="the development set (default data/devset)")
+    ap.add_argument("--weights", default="0.25,0.5,0.75,1", help="lifting weights to try (default 0.25,0.5,0.75,1)")
+    ap.add_argument("--neighbours", default="30,100,170,300,1000",
+                    help="numbers of neighbours to try (default 30,100,170,300,1000)")
+    ap.add_argument("--true-2d", action="store_true", help="lift the true poses instead (the bound)")
+    ap.add_argument("--out", default="results/depth_lifting", metavar="DIR")
+    args = ap.parse_args(argv)
+    weights = parse_list(args.weights, float, "--weights")
+    neighbours = parse_list(args.neighbours, int, "--neighbours")
+    if not all(0 <= w <= 1 for w in weights) or not all(n >= 1 for n in neighbours):
+        raise SystemExit("--weights must lie in [0, 1] and --neighbours be positive")
+    files = sorted(Path(args.tracks).glob("*.npz"))
+    if not files:
+        raise SystemExit(f"--tracks: no saved tracks (*.npz) in {args.tracks}; run accuracy.py --save-tracks")
+
+    import jaxmocap as jm
+    from jaxmocap.lifting import DepthLifter
+
+    lifter = DepthLifter.load_default()
+    proportions = jm.default_model().key[0]
+    clips, settings = {}, [(w, n) for w in weights for n in neighbours]
+    for f in files:
+        clip = Path(args.devset) / "clips" / f.name
+        if not clip.is_file():
+            raise SystemExit(f"{f.name}: no such clip in {args.devset}/clips (the tracks belong to another devset?)")
+        seq = jm.load_sequence(clip)
+        tr = np.load(f)
+        idx = tr["frame_index"]
+        truth = seq.joints[idx]
+        if args.true_2d:
+            row = {"tracker": score(tr["joints"], truth, seq.camera)}
+            for n in neighbours:
+                row[f"truth/{n}"] = score(lifted_truth(lifter, truth, n), truth, seq.camera)
+        else:
+            a, t, shape = tr["angles"], tr["translation"], tr["shape"]
+            row = {"tracker": score(tr["joints"], truth, seq.camera)}
+            for w, n in settings:
+                row[f"{w:g}/{n}"] = score(lifted_joints(lifter, a, t, shape, w, n, proportions), truth, seq.camera)
+        clips[f.stem] = row
+        best = min(row, key=lambda k: row[k]["root_relative_mm"])
+        print(f"{f.stem}: tracker {row['tracker']['root_relative_mm']:.1f} mm, best {best} "
+              f"{row[best]['root_relative_mm']:.1f} mm", flush=True)
+
+    keys = list(clips[next(iter(clips))])
+    mean = {k: {m: float(np.mean([c[k][m] for c in clips.values()])) for m in clips[next(iter(clips))][k]}
+            for k in keys}
+    best = min(keys[1:], key=lambda k: mean[k]["root_relative_mm"])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "depth_lifting.json").write_text(json.dumps(dict(tracks=str(args.tracks), true_2d=args.true_2d,
+                                                            mean=mean, best=best, clips=clips), indent=1))
+    lines = [f"{len(clips)} clips ({args.tracks}{', true poses' if args.true_2d else ''}); weight/neighbours",
+             "", "| setting | root-relative (mm) | its depth part (mm) | 2-D (px) | jitter / truth's |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {k} | {mean[k]['root_relative_mm']:.1f} | {mean[k]['depth_mm']:.1f} | {mean[k]['image_px']:.2f} | "
+              f"{mean[k]['jitter_ratio']:.2f} |" for k in keys]
+    lines += ["", f"| clip | tracker (mm) | {best} (mm) |", "|---|---|---|"]
+    lines += [f"| {c} | {r['tracker']['root_relative_mm']:.1f} | {r[best]['root_relative_mm']:.1f} |"
+              for c, r in clips.items()]
+    (out / "depth_lifting.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines[:len(keys) + 4]))
+    print(f"best: {best} ({mean[best]['root_relative_mm']:.1f} mm against {mean['tracker']['root_relative_mm']:.1f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""``.npz`` data files with a JSON header: the arrays and a ``meta_json`` entry whose
+``format`` names the file's kind (the shipped pose prior and depth lifter)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def read_npz_with_meta(path, *, required: set[str], file_format: str, what: str, remedy: str) -> tuple[dict, dict]:
+    """(arrays, meta) of the file at ``path`` (a path or an importlib resource).  Raises
+    FileNotFoundError saying ``remedy`` when it is missing, ValueError when an array of
+    ``required`` or ``meta_json`` is missing or its format is not ``file_format``;
+    ``what`` names the kind of file in the messages."""
+    import numpy as np
+
+    p = path if hasattr(path, "open") else Path(path)
+    try:
+        with p.open("rb") as f, np.load(f, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no {what} at {path}; {remedy}") from None
+    missing = (set(required) | {"meta_json"}) - set(arrays)
+    if missing:
+        raise ValueError(f"{path} is not a {what} file (no {', '.join(sorted(missing))})")
+    meta = json.loads(str(arrays.pop("meta_json")))
+    if meta.get("format") != file_format:
+        raise ValueError(f"{path}: unknown {what} format {meta.get('format')!r} (expected {file_format!r})")
+    return arrays, meta
