@@ -9,9 +9,12 @@ from pathlib import Path
 
 def read_npz_with_meta(path, *, required: set[str], file_format: str, what: str, remedy: str) -> tuple[dict, dict]:
     """(arrays, meta) of the file at ``path`` (a path or an importlib resource).  Raises
-    FileNotFoundError saying ``remedy`` when it is missing, ValueError when an array of
-    ``required`` or ``meta_json`` is missing or its format is not ``file_format``;
-    ``what`` names the kind of file in the messages."""
+    FileNotFoundError saying ``remedy`` when it is missing, ValueError when it is not a
+    readable ``.npz`` (truncated, another kind of file), when an array of ``required``
+    or ``meta_json`` is missing or when its format is not ``file_format``; ``what``
+    names the kind of file in the messages."""
+    import zipfile
+
     import numpy as np
 
     p = path if hasattr(path, "open") else Path(path)
@@ -20,6 +23,8 @@ def read_npz_with_meta(path, *, required: set[str], file_format: str, what: str,
             arrays = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise FileNotFoundError(f"no {what} at {path}; {remedy}") from None
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+        raise ValueError(f"{path} is not a readable {what} file ({e}); it may be truncated: {remedy}") from None
     missing = (set(required) | {"meta_json"}) - set(arrays)
     if missing:
         raise ValueError(f"{path} is not a {what} file (no {', '.join(sorted(missing))})")

@@ -166,6 +166,9 @@ def test_files_round_trip_and_bad_ones_are_refused(tmp_path):
     assert load_info(p) == dict(seed=3)
     with pytest.raises(FileNotFoundError, match="fit_lifter"):
         load(tmp_path / "missing.npz")
+    (tmp_path / "cut.npz").write_bytes(p.read_bytes()[:100])
+    with pytest.raises(ValueError, match="not a readable depth lifter file.*fit_lifter"):
+        load(tmp_path / "cut.npz")
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
     with pytest.raises(ValueError, match="not a depth lifter"):
         load(tmp_path / "other.npz")
