@@ -72,22 +72,10 @@ def lifted_truth(lifter, truth, neighbours: int) -> np.ndarray:
     lifted depths (relative to the true shoulders, in the true arm lengths)."""
     import jax.numpy as jnp
 
-    from jaxmocap.lifting import _DEPTH_IDX, arm_length_mm, lift_depths, lift_features
+    from jaxmocap.lifting import lift_depths, lift_features, with_depths
 
     j = jnp.asarray(truth, jnp.float32)
-    rel = np.asarray(lift_depths(lifter, lift_features(j), neighbours), np.float64)
-    out = np.array(truth, np.float64)
-    z_m = out[:, [jm_index("l_shoulder"), jm_index("r_shoulder")], 2].mean(1)
-    z = z_m[:, None] + np.asarray(arm_length_mm(j), np.float64)[:, None] * rel
-    p = out[:, _DEPTH_IDX]
-    out[:, _DEPTH_IDX] = np.concatenate([p[..., :2] / p[..., 2:3] * z[..., None], z[..., None]], axis=-1)
-    return out
-
-
-def jm_index(name: str) -> int:
-    from jaxmocap.body import JOINT_INDEX
-
-    return JOINT_INDEX[name]
+    return np.asarray(with_depths(j, lift_depths(lifter, lift_features(j), neighbours)), np.float64)
 
 
 def main(argv=None) -> int:

@@ -4,7 +4,10 @@
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
+
+import numpy as np
 
 
 def read_npz_with_meta(path, *, required: set[str], file_format: str, what: str, remedy: str) -> tuple[dict, dict]:
@@ -13,10 +16,6 @@ def read_npz_with_meta(path, *, required: set[str], file_format: str, what: str,
     readable ``.npz`` (truncated, another kind of file), when an array of ``required``
     or ``meta_json`` is missing or when its format is not ``file_format``; ``what``
     names the kind of file in the messages."""
-    import zipfile
-
-    import numpy as np
-
     p = path if hasattr(path, "open") else Path(path)
     try:
         with p.open("rb") as f, np.load(f, allow_pickle=False) as z:

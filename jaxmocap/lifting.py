@@ -76,8 +76,8 @@ from .datafile import read_npz_with_meta
 from .jumps import fit_arm
 
 __all__ = ["DepthLiftingConfig", "check_lifting_weight", "DepthLifter", "LIFT_JOINTS", "DEPTH_JOINTS",
-           "DEFAULT_LIFTER_FILE", "arm_length_mm", "lift_features", "lift_targets", "lift_depths", "typicality",
-           "lift_depths_reference", "lift_pose", "save", "load", "load_info"]
+           "DEFAULT_LIFTER_FILE", "arm_length_mm", "lift_features", "lift_targets", "with_depths", "lift_depths",
+           "typicality", "lift_depths_reference", "lift_pose", "save", "load", "load_info"]
 
 #: the joints whose image positions are the features (left is the subject's left)
 LIFT_JOINTS: tuple[str, ...] = ("l_shoulder", "r_shoulder", "l_elbow", "l_wrist", "r_elbow", "r_wrist")
@@ -182,6 +182,17 @@ def lift_targets(joints_cam_mm):
     return (j[..., _DEPTH_IDX, 2] - _midpoint(j)[..., None, 2]) / arm_length_mm(j)[..., None]
 
 
+def with_depths(joints_cam_mm, relative_depths):
+    """Joint centres (..., 9, 3) mm with each elbow and wrist moved along its camera ray
+    (its image position kept) to the depth ``relative_depths`` (..., 4) (arm lengths,
+    relative to the shoulders' midpoint, as :func:`lift_targets` gives them)."""
+    j = jnp.asarray(joints_cam_mm)
+    z = _midpoint(j)[..., None, 2] + arm_length_mm(j)[..., None] * jnp.asarray(relative_depths)
+    p = j[..., _DEPTH_IDX, :]
+    return j.at[..., _DEPTH_IDX, :].set(jnp.concatenate([p[..., :2] / p[..., 2:3] * z[..., None], z[..., None]],
+                                                         axis=-1))
+
+
 def _weights(dist):
     return 1.0 / (dist + 1e-3)
 
@@ -246,14 +257,9 @@ def lift_pose(lifter: DepthLifter, angles, translation, shape, weight, *, propor
     translation = jnp.asarray(translation, jnp.float32)
     shape = jnp.asarray(shape, jnp.float32)
     joints = forward_kinematics(angles, translation, shape, proportions).joints_cam_mm
-    L = arm_length_mm(joints)
-    z_m = _midpoint(joints)[2]
     lifted, distance = lift_depths(lifter, lift_features(joints), neighbours, return_distance=True)
     w = weight * typicality(lifter, distance)
-    rel = (1.0 - w) * lift_targets(joints) + w * lifted
-    z = z_m + L * rel  # (4,) the new depths of DEPTH_JOINTS
-    p = joints[_DEPTH_IDX]
-    targets = jnp.concatenate([p[:, :2] / p[:, 2:3] * z[:, None], z[:, None]], axis=-1)  # on their rays
+    targets = with_depths(joints, (1.0 - w) * lift_targets(joints) + w * lifted)[_DEPTH_IDX]  # on their rays
     out = fit_arm(angles, translation, shape, proportions, 0, targets[0], targets[1])
     return fit_arm(out, translation, shape, proportions, 1, targets[2], targets[3])
 

@@ -29,7 +29,7 @@ from .camera import Camera, working_camera
 from .evaluate import Errors, MistrackCriteria, joint_errors
 from .filter import ParticleFilterConfig
 from .frontend import FrontendConfig
-from .lifting import DepthLiftingConfig
+from .lifting import DepthLifter, DepthLiftingConfig, lift_pose
 from .mesh import BodyModel, default_model
 from .observation import Observation
 from .register import RegistrationConfig
@@ -288,11 +288,7 @@ class Session:
         self.pushed = 0  # frames pushed so far
         self._start_problem: str | None = None  # why the last frame tried could not start
         self._keypointed = False  # keypoints were given with a frame
-        self._lifter = None
-        if self.config.depth_lifting is not None:
-            from .lifting import DepthLifter
-
-            self._lifter = DepthLifter.load_default()
+        self._lifter = None if self.config.depth_lifting is None else DepthLifter.load_default()
 
     def push(self, image, keypoints=None) -> FrameEstimate | None:
         """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size (None: still
@@ -421,8 +417,6 @@ class Session:
         c = self.config.depth_lifting
         if c is None or not c.weight:
             return est
-        from .lifting import lift_pose
-
         a = lift_pose(self._lifter, est.angles, est.translation, self.state.shape, c.weight,
                       proportions=self.model.key[0], neighbours=c.neighbours)
         out = frame_estimate(self.model.key, a, est.translation, self.state.shape, est.region_residual,

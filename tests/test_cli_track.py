@@ -334,19 +334,21 @@ def test_files_from_a_sequence_get_the_offline_smoothing_and_the_stream_the_caus
     np.testing.assert_allclose(steps["1.5"], 0.05, atol=1e-6)
     assert np.all(steps["0"] < 0.05 - 1e-3), steps["0"]  # lagging: (1 - s^k) x 0.05 a frame
     for bad in ("-1", "x", "nan"):
-        with pytest.raises(SystemExit):
-            with contextlib.redirect_stderr(io.StringIO()) as e:
-                cli.main(["eval", str(seq_path), "--offline-smoothing", bad])
-        assert "--offline-smoothing" in e.getvalue(), (bad, e.getvalue())
+        _assert_refused(seq_path, "--offline-smoothing", bad, "")
+
+
+def _assert_refused(seq_path, option: str, bad: str, says: str) -> None:
+    """``jaxmocap eval SEQ OPTION BAD`` exits on the argument, naming the option and saying ``says``."""
+    with pytest.raises(SystemExit):
+        with contextlib.redirect_stderr(io.StringIO()) as err:
+            cli.main(["eval", str(seq_path), option, bad])
+    assert option in err.getvalue() and says in err.getvalue(), (bad, err.getvalue())
 
 
 def test_a_bad_output_smoothing_is_refused_with_the_configs_range(seq_path):
     for bad, says in (("1.5", "must be a number in [0, 1)"), ("-0.1", "must be a number in [0, 1)"),
                       ("half", "must be a number, got 'half'")):
-        with pytest.raises(SystemExit):
-            with contextlib.redirect_stderr(io.StringIO()) as err:
-                cli.main(["eval", str(seq_path), "--output-smoothing", bad])
-        assert "--output-smoothing" in err.getvalue() and says in err.getvalue(), (bad, err.getvalue())
+        _assert_refused(seq_path, "--output-smoothing", bad, says)
 
 
 def test_depth_lifting_0_turns_it_off_and_a_bad_weight_is_refused(seq_path, tmp_path, fake_tracker):
@@ -357,10 +359,7 @@ def test_depth_lifting_0_turns_it_off_and_a_bad_weight_is_refused(seq_path, tmp_
     assert fake.configs[0].depth_lifting is None
     for bad, says in (("1.5", "must be a number in [0, 1]"), ("-0.1", "must be a number in [0, 1]"),
                       ("some", "must be a number, got 'some'")):
-        with pytest.raises(SystemExit):
-            with contextlib.redirect_stderr(io.StringIO()) as e:
-                cli.main(["eval", str(seq_path), "--depth-lifting", bad])
-        assert "--depth-lifting" in e.getvalue() and says in e.getvalue(), (bad, e.getvalue())
+        _assert_refused(seq_path, "--depth-lifting", bad, says)
 
 
 @pytest.mark.slow

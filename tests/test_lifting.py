@@ -16,7 +16,7 @@ from jaxmocap.body import JOINT_INDEX, bone_lengths_mm, degrees, joints_cam_mm
 from jaxmocap.jumps import kinematic_jumps
 from jaxmocap.lifting import (DEPTH_JOINTS, DepthLifter, DepthLiftingConfig, arm_length_mm, lift_depths,
                               lift_depths_reference, lift_features, lift_pose, lift_targets, load, load_info, save,
-                              typicality)
+                              typicality, with_depths)
 
 PROPORTIONS = jm.default_model().key[0]
 SHAPE = jnp.ones((8, 3))
@@ -59,6 +59,12 @@ def test_features_and_targets_do_not_depend_on_size_or_distance():
     mid_z = j[[JOINT_INDEX["l_shoulder"], JOINT_INDEX["r_shoulder"]], 2].mean()
     np.testing.assert_allclose(t, (j[EVAL_IDX, 2] - mid_z) / float(arm_length_mm(j)), atol=1e-6)
     assert t[DEPTH_JOINTS.index("l_wrist")] < -0.3
+    # with_depths is lift_targets' inverse: a pose's own relative depths give it back; other
+    # depths keep the image positions
+    np.testing.assert_allclose(np.asarray(with_depths(j, t)), j, atol=1e-6)
+    moved = np.asarray(with_depths(j, t + 0.2))
+    np.testing.assert_allclose(np.asarray(lift_targets(moved)), t + 0.2, atol=1e-2)  # the arm lengths change a little
+    np.testing.assert_allclose(moved[EVAL_IDX, :2] / moved[EVAL_IDX, 2:], j[EVAL_IDX, :2] / j[EVAL_IDX, 2:], atol=1e-9)
     # the features are the image offsets from the shoulders' midpoint, in arm lengths
     n = j[JOINT_INDEX["l_wrist"], :2] / j[JOINT_INDEX["l_wrist"], 2]
     m = j[[JOINT_INDEX["l_shoulder"], JOINT_INDEX["r_shoulder"]]].mean(0)
