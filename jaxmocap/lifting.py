@@ -44,6 +44,10 @@ unlike the training data: on the GRETA-style gestures (arms raised and held befo
 body, which the allowed contents hardly hold) the ungated lifting was measured to move
 the arms 31 mm farther from the truth on average, the gated one 1 mm.
 
+The same neighbours' spread about their mean (:func:`lift_distribution`) is how
+ambiguous the image is; the tracker reports it per elbow and wrist as a depth
+uncertainty (:meth:`DepthLiftingConfig.depth_sd_mm`, ``Track.depth_sd_mm``).
+
 The tracker applies it to every frame's estimate as an output stage
 (:attr:`jaxmocap.TrackerConfig.depth_lifting`); the tracker itself goes on from its own
 estimates.  Its weight and number of neighbours were chosen on the development set's
@@ -64,6 +68,7 @@ import dataclasses
 import functools
 import json
 from importlib import resources
+from typing import NamedTuple
 from pathlib import Path
 
 import equinox as eqx
@@ -77,7 +82,8 @@ from .jumps import fit_arm
 
 __all__ = ["DepthLiftingConfig", "check_lifting_weight", "DepthLifter", "LIFT_JOINTS", "DEPTH_JOINTS",
            "DEFAULT_LIFTER_FILE", "arm_length_mm", "lift_features", "lift_targets", "with_depths", "lift_depths",
-           "typicality", "lift_depths_reference", "lift_pose", "save", "load", "load_info"]
+           "typicality", "lift_depths_reference", "LiftedDepths", "lift_distribution",
+           "lift_pose", "lift_pose_and_spread", "save", "load", "load_info"]
 
 #: the joints whose image positions are the features (left is the subject's left)
 LIFT_JOINTS: tuple[str, ...] = ("l_shoulder", "r_shoulder", "l_elbow", "l_wrist", "r_elbow", "r_wrist")
@@ -109,16 +115,36 @@ class DepthLiftingConfig:
     on the development set's validation clips (the registration's tracks, first 60
     frames, root-relative error 163.1 mm: 148.6 mm at weight 0.75 and 170 neighbours, the
     best of weights 0.25-1 and 30-1000 neighbours without the gate; 155.7 with it;
-    tracked with it, 155.3; experiments/README.md, "Depth lifted from the image")."""
+    tracked with it, 155.3; experiments/README.md, "Depth lifted from the image").
+
+    ``spread_scale`` and ``sd_floor_mm``: the reported depth uncertainty of each elbow
+    and wrist (:meth:`depth_sd_mm`, ``Track.depth_sd_mm``) from the spread of the
+    neighbours' depths; fitted by maximum likelihood (zero-mean Gaussian errors) to the
+    registration's depth errors on the same validation tracks
+    (``experiments/depth_uncertainty.py``; experiments/README.md, "The depth's
+    uncertainty")."""
 
     weight: float = 0.75
     neighbours: int = 170
+    spread_scale: float = 1.22
+    sd_floor_mm: float = 77.0
 
     def __post_init__(self):
         check_lifting_weight(self.weight)
         n = self.neighbours
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"DepthLiftingConfig.neighbours must be a positive integer, got {n!r}")
+        for name, lo in (("spread_scale", 0.0), ("sd_floor_mm", -1.0)):
+            k = getattr(self, name)
+            if isinstance(k, bool) or not isinstance(k, int | float) or not (np.isfinite(k) and k > lo):
+                raise ValueError(f"DepthLiftingConfig.{name} must be a {'positive' if lo == 0 else 'non-negative'} "
+                                 f"number, got {k!r}")
+
+    def depth_sd_mm(self, spread_mm):
+        """The reported depth uncertainty (mm, about one standard deviation of the
+        error) of the neighbours' spread ``spread_mm``: ``sqrt(sd_floor_mm^2 +
+        (spread_scale x spread)^2)``, the tracker's own error beside the image's ambiguity."""
+        return np.sqrt(self.sd_floor_mm ** 2 + (self.spread_scale * np.asarray(spread_mm, np.float64)) ** 2)
 
 
 class DepthLifter(eqx.Module):
@@ -197,11 +223,22 @@ def _weights(dist):
     return 1.0 / (dist + 1e-3)
 
 
-def lift_depths(lifter: DepthLifter, features, neighbours: int, *, return_distance: bool = False):
-    """The lifted depths (..., 4) of features (..., 12): the inverse-distance weighted
-    mean of the ``neighbours`` nearest training frames' depths; with
-    ``return_distance`` also those neighbours' mean distance (...,).  Pure JAX; jittable,
-    vmappable (``neighbours`` and ``return_distance`` are static)."""
+class LiftedDepths(NamedTuple):
+    """What the training frames say about one image of the arms (:func:`lift_distribution`):
+    ``depths`` (..., 4) the lifted relative depths (the weighted mean), ``spread``
+    (..., 4) the weighted standard deviation of the neighbours' depths about it (arm
+    lengths: how ambiguous the depth is for this image), ``distance`` (...,) the
+    neighbours' mean distance in feature space (:func:`typicality`'s input)."""
+
+    depths: jnp.ndarray
+    spread: jnp.ndarray
+    distance: jnp.ndarray
+
+
+def lift_distribution(lifter: DepthLifter, features, neighbours: int) -> LiftedDepths:
+    """The ``neighbours`` nearest training frames of features (..., 12), weighted by the
+    inverse of their distance: their depths' mean and spread, and their mean distance
+    (:class:`LiftedDepths`).  Pure JAX; jittable, vmappable (``neighbours`` is static)."""
     f = jnp.asarray(features, jnp.float32)
     k = min(int(neighbours), lifter.n_frames)
 
@@ -210,12 +247,26 @@ def lift_depths(lifter: DepthLifter, features, neighbours: int, *, return_distan
         neg, idx = jax.lax.top_k(-d2, k)
         d = jnp.sqrt(jnp.maximum(-neg, 0.0))
         w = _weights(d)
-        return (w[:, None] * lifter.depths[idx]).sum(0) / w.sum(), d.mean()
+        w = w / w.sum()
+        y = lifter.depths[idx]
+        mean = (w[:, None] * y).sum(0)
+        spread = jnp.sqrt(jnp.maximum((w[:, None] * (y - mean) ** 2).sum(0), 0.0))
+        return mean, spread, d.mean()
 
     flat = f.reshape(-1, f.shape[-1])
-    depths, dist = jax.vmap(one)(flat)
-    depths = depths.reshape(f.shape[:-1] + (len(DEPTH_JOINTS),))
-    return (depths, dist.reshape(f.shape[:-1])) if return_distance else depths
+    depths, spread, dist = jax.vmap(one)(flat)
+    lead = f.shape[:-1]
+    return LiftedDepths(depths.reshape(lead + (len(DEPTH_JOINTS),)), spread.reshape(lead + (len(DEPTH_JOINTS),)),
+                        dist.reshape(lead))
+
+
+def lift_depths(lifter: DepthLifter, features, neighbours: int, *, return_distance: bool = False):
+    """The lifted depths (..., 4) of features (..., 12): the inverse-distance weighted
+    mean of the ``neighbours`` nearest training frames' depths; with
+    ``return_distance`` also those neighbours' mean distance (...,).  Pure JAX; jittable,
+    vmappable (``neighbours`` and ``return_distance`` are static)."""
+    out = lift_distribution(lifter, features, neighbours)
+    return (out.depths, out.distance) if return_distance else out.depths
 
 
 def typicality(lifter: DepthLifter, distance):
@@ -229,21 +280,37 @@ def typicality(lifter: DepthLifter, distance):
 
 
 def lift_depths_reference(features_train, depths_train, features, neighbours: int):
-    """:func:`lift_depths` with ``return_distance`` in plain NumPy (float64, one query at
-    a time): the reference.  Returns (depths, distance)."""
+    """:func:`lift_distribution` in plain NumPy (float64, one query at a time): the
+    reference.  Returns (depths, distance, spread)."""
     X, Y = np.asarray(features_train, np.float64), np.asarray(depths_train, np.float64)
-    out, dist = [], []
+    out, dist, spread = [], [], []
     for x in np.asarray(features, np.float64).reshape(-1, X.shape[1]):
         d = np.sqrt(((X - x) ** 2).sum(-1))
         idx = np.argsort(d, kind="stable")[: min(neighbours, len(X))]
         w = 1.0 / (d[idx] + 1e-3)
-        out.append((w[:, None] * Y[idx]).sum(0) / w.sum())
+        mean = (w[:, None] * Y[idx]).sum(0) / w.sum()
+        out.append(mean)
+        spread.append(np.sqrt((w[:, None] * (Y[idx] - mean) ** 2).sum(0) / w.sum()))
         dist.append(d[idx].mean())
     lead = np.shape(features)[:-1]
-    return np.asarray(out).reshape(lead + (Y.shape[1],)), np.asarray(dist).reshape(lead)
+    return (np.asarray(out).reshape(lead + (Y.shape[1],)), np.asarray(dist).reshape(lead),
+            np.asarray(spread).reshape(lead + (Y.shape[1],)))
 
 
 # --- the pose ---------------------------------------------------------------------------
+
+def _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours):
+    angles = jnp.asarray(angles, jnp.float32)
+    translation = jnp.asarray(translation, jnp.float32)
+    shape = jnp.asarray(shape, jnp.float32)
+    joints = forward_kinematics(angles, translation, shape, proportions).joints_cam_mm
+    lifted = lift_distribution(lifter, lift_features(joints), neighbours)
+    w = weight * typicality(lifter, lifted.distance)
+    targets = with_depths(joints, (1.0 - w) * lift_targets(joints) + w * lifted.depths)[_DEPTH_IDX]  # on their rays
+    out = fit_arm(angles, translation, shape, proportions, 0, targets[0], targets[1])
+    out = fit_arm(out, translation, shape, proportions, 1, targets[2], targets[3])
+    return out, lifted.spread * arm_length_mm(joints)
+
 
 @functools.partial(jax.jit, static_argnames=("proportions", "neighbours"))
 def lift_pose(lifter: DepthLifter, angles, translation, shape, weight, *, proportions: Proportions,
@@ -253,15 +320,17 @@ def lift_pose(lifter: DepthLifter, angles, translation, shape, weight, *, propor
     ``weight`` times the frame's :func:`typicality`, the arms refitted
     (:func:`jaxmocap.jumps.fit_arm`); the translation, the trunk and the head are
     unchanged.  Jitted; ``weight`` may be traced."""
-    angles = jnp.asarray(angles, jnp.float32)
-    translation = jnp.asarray(translation, jnp.float32)
-    shape = jnp.asarray(shape, jnp.float32)
-    joints = forward_kinematics(angles, translation, shape, proportions).joints_cam_mm
-    lifted, distance = lift_depths(lifter, lift_features(joints), neighbours, return_distance=True)
-    w = weight * typicality(lifter, distance)
-    targets = with_depths(joints, (1.0 - w) * lift_targets(joints) + w * lifted)[_DEPTH_IDX]  # on their rays
-    out = fit_arm(angles, translation, shape, proportions, 0, targets[0], targets[1])
-    return fit_arm(out, translation, shape, proportions, 1, targets[2], targets[3])
+    return _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours)[0]
+
+
+@functools.partial(jax.jit, static_argnames=("proportions", "neighbours"))
+def lift_pose_and_spread(lifter: DepthLifter, angles, translation, shape, weight, *, proportions: Proportions,
+                         neighbours: int):
+    """:func:`lift_pose`, and the spread of the neighbours' depths (4,) mm (the elbows and
+    wrists, :data:`DEPTH_JOINTS`; :attr:`LiftedDepths.spread` in the estimate's arm
+    lengths) at the estimate's image: the raw material of the depth uncertainty the
+    tracker reports (:attr:`DepthLiftingConfig.spread_scale`)."""
+    return _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours)
 
 
 # --- files ------------------------------------------------------------------------------

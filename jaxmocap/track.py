@@ -29,13 +29,15 @@ from .camera import Camera, working_camera
 from .evaluate import Errors, MistrackCriteria, joint_errors
 from .filter import ParticleFilterConfig
 from .frontend import FrontendConfig
-from .lifting import DepthLifter, DepthLiftingConfig, lift_pose
+from .lifting import DEPTH_JOINTS, DepthLifter, DepthLiftingConfig, lift_pose_and_spread
 from .mesh import BodyModel, default_model
 from .observation import Observation
 from .register import RegistrationConfig
 from .render.config import RenderConfig
 from .trackers import FrameEstimate, make_tracker
 from .trackers.base import frame_estimate
+
+_DEPTH_JOINT_IDX = [JOINT_NAMES.index(j) for j in DEPTH_JOINTS]
 
 
 def check_output_smoothing(s, what: str = "output_smoothing") -> None:
@@ -150,6 +152,12 @@ class Track:
     #: (T, J, 3, 3) mm^2: each joint centre's covariance over the particles (the particle
     #: filter's per-joint uncertainty), None from the single-hypothesis tracker
     joints_cov_mm2: np.ndarray | None = None
+    #: (T, J) mm: each joint's depth uncertainty relative to the shoulders' midpoint, from
+    #: the depth lifting (from the spread of the depths that the training frames nearest
+    #: the frame's image take, ``DepthLiftingConfig.depth_sd_mm``: about one standard
+    #: deviation of the reported depth's error); NaN for the joints it does not lift (all
+    #: but the elbows and wrists), None with the lifting off
+    depth_sd_mm: np.ndarray | None = None
 
     def __post_init__(self):
         if self.frame_index is None:
@@ -164,12 +172,13 @@ class Track:
         J = len(JOINT_NAMES)
         cov = (col("joints_cov_mm2", (J, 3, 3)) if T and all(e.joints_cov_mm2 is not None for e in estimates)
                else None)
+        sd = col("depth_sd_mm", (J,)) if T and all(e.depth_sd_mm is not None for e in estimates) else None
         return Track(angles=col("angles", (N_ANGLES,)), translation=col("translation", (3,)),
                      joints=col("joints_cam_mm", (len(JOINT_NAMES), 3)), region_residual=col("region_residual", ()),
                      edge_residual=col("edge_residual", ()), seconds=col("seconds", ()), shape=np.asarray(shape),
                      camera=camera, config=config, calibration=calibration,
                      frame_index=None if frame_index is None else np.asarray(frame_index, np.int64),
-                     joints_cov_mm2=cov)
+                     joints_cov_mm2=cov, depth_sd_mm=sd)
 
     @property
     def joints_std_mm(self) -> np.ndarray | None:
@@ -417,11 +426,13 @@ class Session:
         c = self.config.depth_lifting
         if c is None or not c.weight:
             return est
-        a = lift_pose(self._lifter, est.angles, est.translation, self.state.shape, c.weight,
-                      proportions=self.model.key[0], neighbours=c.neighbours)
+        a, spread_mm = lift_pose_and_spread(self._lifter, est.angles, est.translation, self.state.shape, c.weight,
+                                            proportions=self.model.key[0], neighbours=c.neighbours)
         out = frame_estimate(self.model.key, a, est.translation, self.state.shape, est.region_residual,
                              est.edge_residual)
-        return out._replace(joints_cov_mm2=est.joints_cov_mm2)
+        sd = np.full(len(JOINT_NAMES), np.nan)
+        sd[_DEPTH_JOINT_IDX] = c.depth_sd_mm(spread_mm)
+        return out._replace(joints_cov_mm2=est.joints_cov_mm2, depth_sd_mm=sd)
 
     def _smoothed(self, est: FrameEstimate) -> FrameEstimate:
         """The reported estimate: ``config.output_smoothing`` of the previous output
@@ -433,7 +444,7 @@ class Session:
         a = (1.0 - s) * np.asarray(est.angles) + s * np.asarray(prev.angles)
         t = (1.0 - s) * np.asarray(est.translation) + s * np.asarray(prev.translation)
         out = frame_estimate(self.model.key, a, t, self.state.shape, est.region_residual, est.edge_residual)
-        return out._replace(joints_cov_mm2=est.joints_cov_mm2)
+        return out._replace(joints_cov_mm2=est.joints_cov_mm2, depth_sd_mm=est.depth_sd_mm)
 
     @property
     def shape(self) -> np.ndarray | None:

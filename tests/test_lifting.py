@@ -1,7 +1,8 @@
-"""The depth lifted from the image (jaxmocap.lifting): the nearest-neighbour lookup
-against its NumPy reference, the features' invariances, the pose it gives (bone lengths,
-image positions, the tracker's depth at weight 0, only the image at weight 1), the
-shipped file and its checks, and the tracker's output stage."""
+"""The depth lifted from the image (jaxmocap.lifting): the nearest-neighbour lookup and
+its spread against the NumPy reference, the spread as the image's ambiguity, the
+features' invariances, the pose it gives (bone lengths, image positions, the tracker's
+depth at weight 0, only the image at weight 1), the shipped file and its checks, and the
+tracker's output stage with its depth uncertainty."""
 
 import dataclasses
 import json
@@ -15,8 +16,8 @@ import jaxmocap as jm
 from jaxmocap.body import JOINT_INDEX, bone_lengths_mm, degrees, joints_cam_mm
 from jaxmocap.jumps import kinematic_jumps
 from jaxmocap.lifting import (DEPTH_JOINTS, DepthLifter, DepthLiftingConfig, arm_length_mm, lift_depths,
-                              lift_depths_reference, lift_features, lift_pose, lift_targets, load, load_info, save,
-                              typicality, with_depths)
+                              lift_depths_reference, lift_distribution, lift_features, lift_pose,
+                              lift_pose_and_spread, lift_targets, load, load_info, save, typicality, with_depths)
 
 PROPORTIONS = jm.default_model().key[0]
 SHAPE = jnp.ones((8, 3))
@@ -35,12 +36,47 @@ def test_the_lookup_is_its_numpy_reference():
     lifter = DepthLifter(X, Y, [0.5, 1.0])
     for k in (1, 17, 600, 5000):  # more neighbours than frames: all of them
         depths, distance = lift_depths(lifter, q, k, return_distance=True)
-        ref_depths, ref_distance = lift_depths_reference(X, Y, q, k)
+        ref_depths, ref_distance, ref_spread = lift_depths_reference(X, Y, q, k)
         np.testing.assert_allclose(np.asarray(depths), ref_depths, atol=2e-5, err_msg=f"k={k}")
         np.testing.assert_allclose(np.asarray(distance), ref_distance, rtol=1e-5, err_msg=f"k={k}")
         np.testing.assert_array_equal(np.asarray(lift_depths(lifter, q, k)), np.asarray(depths))
+        dist = lift_distribution(lifter, q, k)
+        np.testing.assert_array_equal(np.asarray(dist.depths), np.asarray(depths))
+        np.testing.assert_allclose(np.asarray(dist.spread), ref_spread, atol=2e-5, err_msg=f"k={k}")
+        assert dist.spread.shape == (2, 5, 4) and dist.distance.shape == (2, 5)
     # a query on a training frame with one neighbour gives that frame's depths
     np.testing.assert_allclose(np.asarray(lift_depths(lifter, X[7], 1)), Y[7], atol=1e-6)
+
+
+def test_the_spread_is_the_ambiguity_of_the_image():
+    """Two training images: one whose frames take the depths +-0.3 (an image that does
+    not tell the side), one whose frames all take 0.2.  Between the sides the lifted
+    depth is their mean and the spread half their gap; the unambiguous image spreads
+    nothing."""
+    X = np.zeros((40, 12))
+    X[20:, 0] = 1.0
+    Y = np.zeros((40, 4))
+    Y[:20] = np.where(np.arange(20)[:, None] % 2, 0.3, -0.3)
+    Y[20:] = 0.2
+    lifter = DepthLifter(X, Y, [0.5, 1.0])
+    q = np.zeros((2, 12))
+    q[1, 0] = 1.0
+    out = lift_distribution(lifter, q, 20)
+    np.testing.assert_allclose(np.asarray(out.depths), [[0.0] * 4, [0.2] * 4], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(out.spread), [[0.3] * 4, [0.0] * 4], atol=1e-4)
+
+
+def test_the_pose_and_its_spread(open_lifter):
+    """lift_pose_and_spread is lift_pose and, in mm, the spread in the estimate's arm
+    lengths."""
+    a, spread_mm = lift_pose_and_spread(open_lifter, POSE, TRANSLATION, SHAPE, 0.75, proportions=PROPORTIONS,
+                                        neighbours=50)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(lift_pose(open_lifter, POSE, TRANSLATION, SHAPE, 0.75,
+                                                                       proportions=PROPORTIONS, neighbours=50)))
+    j = joints_cam_mm(POSE, TRANSLATION, SHAPE)
+    rel = lift_distribution(open_lifter, lift_features(j), 50).spread
+    np.testing.assert_allclose(np.asarray(spread_mm), np.asarray(rel * arm_length_mm(j)), rtol=1e-5)
+    assert spread_mm.shape == (4,) and np.all(np.asarray(spread_mm) > 0)
 
 
 def test_typicality_is_one_up_to_the_gate_and_none_beyond():
@@ -193,13 +229,15 @@ def test_files_round_trip_and_bad_ones_are_refused(tmp_path):
 
 @pytest.mark.parametrize("kw, match", [(dict(weight=1.5), "weight"), (dict(weight=float("nan")), "weight"),
                                        (dict(weight=True), "weight"), (dict(neighbours=0), "neighbours"),
-                                       (dict(neighbours=2.5), "neighbours")])
+                                       (dict(neighbours=2.5), "neighbours"), (dict(spread_scale=0), "spread_scale"),
+                                       (dict(spread_scale=float("inf")), "spread_scale"),
+                                       (dict(sd_floor_mm=-1.0), "sd_floor_mm")])
 def test_bad_settings_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
         DepthLiftingConfig(**kw)
 
 
-def test_the_tracker_goes_on_from_its_own_estimates():
+def test_the_tracker_goes_on_from_its_own_estimates(tmp_path):
     """The lifting is an output stage: the residuals (the tracker's search) are the same
     with it and without; the reported arms differ, their image positions do not."""
     from jaxmocap.synth import make_sequence
@@ -218,4 +256,28 @@ def test_the_tracker_goes_on_from_its_own_estimates():
     uv_off = seq.camera.project_np(off.joints[:, EVAL_IDX])[0]
     assert np.abs(uv_on - uv_off).max() < 1.5
     assert on.config.depth_lifting == DepthLiftingConfig()
+    # the depth uncertainty: the lifted joints' (the floor and the neighbours' spread,
+    # scaled), NaN for the others; none with the lifting off
+    assert off.depth_sd_mm is None and on.depth_sd_mm.shape == (len(seq.frames), len(jm.JOINT_NAMES))
+    lifted = np.isin(np.arange(len(jm.JOINT_NAMES)), EVAL_IDX)
+    assert np.all(on.depth_sd_mm[:, lifted] > 0) and np.isnan(on.depth_sd_mm[:, ~lifted]).all()
+    assert np.all(on.depth_sd_mm[:, lifted] >= DepthLiftingConfig().sd_floor_mm)
+    raw_config = DepthLiftingConfig(spread_scale=1.0, sd_floor_mm=0.0)
+    raw = jm.track(seq.frames, camera=seq.camera, background=seq.background, initial_pose=init,
+                   config=dataclasses.replace(fast, depth_lifting=raw_config)).depth_sd_mm[:, lifted]
+    c = DepthLiftingConfig()
+    np.testing.assert_allclose(on.depth_sd_mm[:, lifted], np.sqrt(c.sd_floor_mm ** 2 + (c.spread_scale * raw) ** 2),
+                               rtol=1e-6)
+    # in track.json, the lifted joints' only; read back with NaN for the others
+    from jaxmocap.io.trackfile import read_track_json, write_track_json
+
+    T = len(seq.frames)
+    (tmp_path / "on").mkdir()
+    (tmp_path / "off").mkdir()
+    write_track_json(tmp_path / "on" / "track.json", on, np.arange(T), np.arange(T) / 25.0, meta={})
+    record = json.loads((tmp_path / "on" / "track.json").read_text())["frames"][0]
+    assert set(record["depth_sd_mm"]) == set(DEPTH_JOINTS)
+    np.testing.assert_allclose(read_track_json(tmp_path / "on")["depth_sd_mm"], on.depth_sd_mm, atol=0.006)
+    write_track_json(tmp_path / "off" / "track.json", off, np.arange(T), np.arange(T) / 25.0, meta={})
+    assert "depth_sd_mm" not in read_track_json(tmp_path / "off")
     assert jax.tree_util.tree_structure(on.angles) == jax.tree_util.tree_structure(off.angles)

@@ -7,7 +7,8 @@ Per frame: the frame number in the input, its time (s), the 20 angles in degrees
 (Table 2-1 order), the HumanoidRoot translation and the 9 joints in camera mm, the
 residuals F and D_C (px at the working resolution) and the tracking time (s); from the
 particle filter also each joint's covariance over the particles (mm^2, camera frame),
-the per-joint uncertainty (track.json only).
+the per-joint uncertainty, and with the depth lifting each elbow's and wrist's depth
+uncertainty relative to the shoulders (mm; track.json only).
 """
 
 from __future__ import annotations
@@ -75,6 +76,10 @@ def track_records(track, indices, times) -> list[dict]:
         for t, rec in enumerate(records):
             rec["joints_cov_mm2"] = {n: [[_r(v, 2) for v in row] for row in cov[t, k]]
                                      for k, n in enumerate(track.joint_names)}
+    sd = track.depth_sd_mm
+    if sd is not None:
+        for t, rec in enumerate(records):
+            rec["depth_sd_mm"] = {n: _r(sd[t, k], 2) for k, n in enumerate(track.joint_names) if np.isfinite(sd[t, k])}
     return records
 
 
@@ -122,7 +127,9 @@ def write_track_json(path, track, indices, times, *, meta: dict) -> Path:
                    "joints": "mm, camera frame", "F": "non-overlapping ratio (eq. 2.5)",
                    "D_C": "mean edge distance, px at the working resolution (eq. 3.13)",
                    "seconds": "tracking time of the frame",
-                   "joints_cov_mm2": "covariance of each joint over the particles, mm^2, camera frame"},
+                   "joints_cov_mm2": "covariance of each joint over the particles, mm^2, camera frame",
+                   "depth_sd_mm": "depth uncertainty of the lifted joints relative to the shoulders (about one "
+                                  "standard deviation), mm"},
          "shape": np.asarray(track.shape).tolist(),
          "calibration": track.calibration,
          "config": config_to_json(track.config) if track.config is not None else None,
@@ -130,11 +137,16 @@ def write_track_json(path, track, indices, times, *, meta: dict) -> Path:
     return atomic_write_text(path, json.dumps(_jsonable(d), indent=1) + "\n")
 
 
+def _or_nan(v) -> float:
+    return float("nan") if v is None else float(v)
+
+
 def read_track_json(path) -> dict:
     """A track.json (or the one in folder ``path``) as a dict with NumPy arrays
     ``frame``, ``angles`` (T, 20) rad, ``translation`` (T, 3), ``joints`` (T, J, 3),
     ``F``, ``D_C``, ``seconds`` (and, from the particle filter, ``joints_cov_mm2``
-    (T, J, 3, 3)) beside its own keys."""
+    (T, J, 3, 3); with the depth lifting, ``depth_sd_mm`` (T, J), NaN for the joints it
+    does not lift) beside its own keys."""
     p = Path(path)
     if p.is_dir():
         p = p / "track.json"
@@ -161,6 +173,8 @@ def read_track_json(path) -> dict:
         d["seconds"] = np.array([f["seconds"] for f in frames], float)
         if all("joints_cov_mm2" in f for f in frames):
             d["joints_cov_mm2"] = np.array([[f["joints_cov_mm2"][n] for n in names] for f in frames], float)
+        if all("depth_sd_mm" in f for f in frames):
+            d["depth_sd_mm"] = np.array([[_or_nan(f["depth_sd_mm"].get(n)) for n in names] for f in frames], float)
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{p}: malformed frame records ({type(e).__name__}: {e})") from None
     return d

@@ -39,7 +39,10 @@ class FrameEstimate(NamedTuple):
     at the working resolution), ``seconds`` (front end + step; set by the caller's
     loop, 0 from ``step``), and ``joints_cov_mm2`` (len(JOINT_NAMES), 3, 3) mm^2: the
     covariance of each joint centre over the tracker's hypotheses (the particle filter's
-    per-joint uncertainty; None from a single-hypothesis tracker)."""
+    per-joint uncertainty; None from a single-hypothesis tracker), ``depth_sd_mm``
+    (len(JOINT_NAMES),) mm: each joint's depth uncertainty relative to the shoulders from
+    the depth lifting (:attr:`jaxmocap.TrackerConfig.depth_lifting`; NaN for the joints
+    it does not lift, None without it)."""
 
     angles: np.ndarray
     translation: np.ndarray
@@ -48,6 +51,7 @@ class FrameEstimate(NamedTuple):
     edge_residual: float
     seconds: float = 0.0
     joints_cov_mm2: np.ndarray | None = None
+    depth_sd_mm: np.ndarray | None = None
 
 
 class AbstractTracker(eqx.Module):
