@@ -2,7 +2,8 @@
 them) on the development set (``experiments/make_devset.py``) and on the GRETA-style
 four, scored by :func:`jaxmocap.evaluate.motion_errors` (root-relative, absolute and 2-D
 errors of elbows and wrists, mistracked frames, jitter against the truth's, bone-length
-constancy), with the time per frame.
+constancy), with the time per frame, and where a track reports a depth uncertainty
+(``Track.depth_sd_mm``) the share of its depth errors within one and two of it.
 
     python experiments/accuracy.py [--devset data/devset] [--split test] [--trackers registration,particle]
                                    [--peer mediapipe] [--frames N] [--out results/accuracy]
@@ -296,7 +297,26 @@ def score_track(row: dict, tr, seq) -> dict:
                frame_index=tr.frame_index.tolist(), root_relative_per_frame=err.root_relative_mm.round(1).tolist(),
                calibration_depth_error=None if tr.calibration is None else
                float(tr.calibration["depth_mm"] / seq.translation[tr.frame_index[0], 2] - 1.0))
+    if tr.depth_sd_mm is not None:
+        row["depth_uncertainty"] = depth_uncertainty_counts(tr, seq)
     return row
+
+
+def depth_uncertainty_counts(tr, seq) -> dict:
+    """How many of the elbows' and wrists' depth errors (relative to the shoulders) lie
+    within one and two of the track's reported standard deviations (``Track.depth_sd_mm``),
+    of how many (``experiments/depth_uncertainty.py`` measures it in full)."""
+    if str(HERE) not in sys.path:  # a study worker imports this module by its path
+        sys.path.insert(0, str(HERE))
+    from depth_uncertainty import depth_errors
+
+    from jaxmocap.lifting import DEPTH_JOINTS
+
+    names = list(tr.joint_names)
+    err = np.abs(depth_errors(tr.joints, seq.joints[tr.frame_index], names))
+    sd = np.asarray(tr.depth_sd_mm)[:, [names.index(j) for j in DEPTH_JOINTS]]
+    ok = np.isfinite(err) & np.isfinite(sd)
+    return dict(n=int(ok.sum()), within_1sd=int((err <= sd)[ok].sum()), within_2sd=int((err <= 2 * sd)[ok].sum()))
 
 
 def tracker_job(tracker: str, config: dict, clip: dict, frames: int | None = None, landmarks: str | None = None,
@@ -438,6 +458,7 @@ def table(results: list[dict]) -> tuple[str, dict]:
                          f"{_fmt(s.get('true_jitter_mm'), 2)} | "
                          f"{bones} | "
                          f"{_fmt(s['fps'])} |")
+    lines += depth_uncertainty_lines(results, trackers)
     lines += ["", "| clip | split | tracker | start | root-relative (mm) | absolute (mm) | 2-D (px) | mistracked | "
               "jitter / truth's | bone std (mm) | fps |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(results, key=lambda r: (r["split"], r["clip"], trackers.index(r["tracker"]))):
@@ -451,6 +472,25 @@ def table(results: list[dict]) -> tuple[str, dict]:
                      f"{r['mistracked_frames']}/{r['frames']} | {_fmt(r['jitter_mm'], 2)} / {_fmt(r['true_jitter_mm'], 2)} "
                      f"| {bone:.1f} | {_fmt(r['fps'])} |")
     return "\n".join(lines) + "\n", overall
+
+
+def depth_uncertainty_lines(results: list[dict], trackers: list[str]) -> list[str]:
+    """The reported depth uncertainty's coverage, pooled over each set's clips, as lines
+    below the summary table (none when no track reported one)."""
+    out = []
+    for group in ("test", "validation", "greta"):
+        for t in trackers:
+            c = [r["depth_uncertainty"] for r in results if r["tracker"] == t and r["split"] == group
+                 and r.get("depth_uncertainty")]
+            n = sum(x["n"] for x in c)
+            if n:
+                out.append(f"{group} / {t}: {100 * sum(x['within_1sd'] for x in c) / n:.1f}% within one reported "
+                           f"sd, {100 * sum(x['within_2sd'] for x in c) / n:.1f}% within two ({n} joint-frames)")
+    if not out:
+        return []
+    return ["", "The elbows' and wrists' depth errors (relative to the shoulders) against the reported depth "
+                "uncertainty (`Track.depth_sd_mm`; 68.3% and 95.4% for a calibrated Gaussian):", ""] + \
+        [f"- {x}" for x in out]
 
 
 def plot(results: list[dict], path: Path) -> None:

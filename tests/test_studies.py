@@ -320,6 +320,11 @@ def test_the_benchmark_saves_tracks_that_load_back(tmp_path):
     calibrated = jm.Track(**{**vars(tr), "calibration": dict(depth_mm=1834.5)})
     accuracy.save_track(path, calibrated)
     assert float(np.load(path)["calibration_depth_mm"]) == 1834.5
+    assert "depth_sd_mm" not in np.load(path)  # tracked without the depth lifting
+    sd = np.full((T, len(jm.JOINT_NAMES)), np.nan)
+    sd[:, jm.JOINT_NAMES.index("l_wrist")] = 80.0
+    accuracy.save_track(path, jm.Track(**{**vars(tr), "depth_sd_mm": sd}))
+    np.testing.assert_array_equal(np.load(path)["depth_sd_mm"], sd)
 
 
 def test_error_anatomy_viterbi_finds_the_cheapest_path():
@@ -440,3 +445,35 @@ def test_mediapipe_keypoints_writes_a_file_that_track_reads(tmp_path):
     # pixel centres at integers (MediaPipe puts the image corner at 0)
     assert np.allclose(back[0, :, :2], lm["image"][0, list(MEDIAPIPE_LANDMARKS)] - 0.5) and (back[1, :, 2] == 0).all()
     assert np.array_equal(np.load(out)["world"], lm["world"])
+
+
+def test_the_benchmark_scores_the_depth_uncertainty():
+    """Per clip the counts of depth errors within one and two reported sds, pooled per set
+    and tracker below the summary table."""
+    import accuracy
+    import numpy as np
+
+    import jaxmocap as jm
+    from jaxmocap.synth import make_sequence
+
+    seq = make_sequence("joy", seed=0, first_frames=4)
+    names = list(jm.JOINT_NAMES)
+    joints = np.asarray(seq.joints, float).copy()
+    joints[:, names.index("l_wrist"), 2] += 50.0  # 50 mm off in depth; the other lifted joints exact
+    sd = np.full((len(joints), len(names)), np.nan)
+    sd[:, [names.index(j) for j in ("l_elbow", "r_elbow", "r_wrist")]] = 1.0
+    sd[:, names.index("l_wrist")] = 30.0  # 50 mm is within two of these, not one
+    tr = jm.Track(angles=np.asarray(seq.angles), translation=np.asarray(seq.translation), joints=joints,
+                  region_residual=np.zeros(len(joints)), edge_residual=np.zeros(len(joints)),
+                  seconds=np.zeros(len(joints)), shape=np.ones((8, 3)), camera=seq.camera, depth_sd_mm=sd)
+    c = accuracy.depth_uncertainty_counts(tr, seq)
+    T = len(joints)
+    assert c == dict(n=4 * T, within_1sd=3 * T, within_2sd=4 * T)
+    rows = [dict(tracker="registration", split="validation", depth_uncertainty=c),
+            dict(tracker="registration", split="validation", depth_uncertainty=dict(n=4, within_1sd=0, within_2sd=4)),
+            dict(tracker="mediapipe", split="validation")]
+    lines = accuracy.depth_uncertainty_lines(rows, ["registration", "mediapipe"])
+    share = 100 * 3 * T / (4 * T + 4)
+    assert lines[-1] == (f"- validation / registration: {share:.1f}% within one reported sd, 100.0% within two "
+                         f"({4 * T + 4} joint-frames)") and not any("mediapipe" in x for x in lines)
+    assert accuracy.depth_uncertainty_lines(rows[2:], ["mediapipe"]) == []
