@@ -68,8 +68,8 @@ import dataclasses
 import functools
 import json
 from importlib import resources
-from typing import NamedTuple
 from pathlib import Path
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -134,11 +134,12 @@ class DepthLiftingConfig:
         n = self.neighbours
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"DepthLiftingConfig.neighbours must be a positive integer, got {n!r}")
-        for name, lo in (("spread_scale", 0.0), ("sd_floor_mm", -1.0)):
+        for name, positive in (("spread_scale", True), ("sd_floor_mm", False)):
             k = getattr(self, name)
-            if isinstance(k, bool) or not isinstance(k, int | float) or not (np.isfinite(k) and k > lo):
-                raise ValueError(f"DepthLiftingConfig.{name} must be a {'positive' if lo == 0 else 'non-negative'} "
-                                 f"number, got {k!r}")
+            if (isinstance(k, bool) or not isinstance(k, int | float) or not np.isfinite(k)
+                    or (k <= 0 if positive else k < 0)):
+                raise ValueError(f"DepthLiftingConfig.{name} must be a {'positive' if positive else 'non-negative'} "
+                                 f"finite number, got {k!r}")
 
     def depth_sd_mm(self, spread_mm):
         """The reported depth uncertainty (mm, about one standard deviation of the
@@ -329,7 +330,7 @@ def lift_pose_and_spread(lifter: DepthLifter, angles, translation, shape, weight
     """:func:`lift_pose`, and the spread of the neighbours' depths (4,) mm (the elbows and
     wrists, :data:`DEPTH_JOINTS`; :attr:`LiftedDepths.spread` in the estimate's arm
     lengths) at the estimate's image: the raw material of the depth uncertainty the
-    tracker reports (:attr:`DepthLiftingConfig.spread_scale`)."""
+    tracker reports (:meth:`DepthLiftingConfig.depth_sd_mm`)."""
     return _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours)
 
 

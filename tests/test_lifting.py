@@ -231,7 +231,7 @@ def test_files_round_trip_and_bad_ones_are_refused(tmp_path):
                                        (dict(weight=True), "weight"), (dict(neighbours=0), "neighbours"),
                                        (dict(neighbours=2.5), "neighbours"), (dict(spread_scale=0), "spread_scale"),
                                        (dict(spread_scale=float("inf")), "spread_scale"),
-                                       (dict(sd_floor_mm=-1.0), "sd_floor_mm")])
+                                       (dict(sd_floor_mm=-0.5), "sd_floor_mm"), (dict(sd_floor_mm="1"), "sd_floor_mm")])
 def test_bad_settings_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
         DepthLiftingConfig(**kw)
