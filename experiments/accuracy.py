@@ -271,15 +271,16 @@ def run_tracker(name: str, config, clip: dict, frames: int | None, landmarks: st
 
 
 def save_track(path: Path, tr) -> None:
-    """A track's poses and joints as ``.npz`` (``--save-tracks``), the calibrated root
-    depth (``calibration_depth_mm``) where the first frame was calibrated, and the depth
-    lifting's uncertainty (``depth_sd_mm``) where it ran."""
+    """A track's poses, joints and residuals (F, D_C) as ``.npz`` (``--save-tracks``), the
+    calibrated root depth (``calibration_depth_mm``) where the first frame was calibrated,
+    and the depth lifting's uncertainty (``depth_sd_mm``) where it ran."""
     path.parent.mkdir(parents=True, exist_ok=True)
     extra = {} if tr.calibration is None else dict(calibration_depth_mm=float(tr.calibration["depth_mm"]))
     if tr.depth_sd_mm is not None:
         extra["depth_sd_mm"] = tr.depth_sd_mm
     np.savez_compressed(path, angles=tr.angles, translation=tr.translation, joints=tr.joints,
-                        joint_names=np.array(tr.joint_names), shape=tr.shape, frame_index=tr.frame_index, **extra)
+                        joint_names=np.array(tr.joint_names), shape=tr.shape, frame_index=tr.frame_index,
+                        region_residual=tr.region_residual, edge_residual=tr.edge_residual, **extra)
 
 
 def score_track(row: dict, tr, seq) -> dict:

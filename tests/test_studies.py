@@ -316,6 +316,7 @@ def test_the_benchmark_saves_tracks_that_load_back(tmp_path):
     back = np.load(path)
     assert np.array_equal(back["joints"], tr.joints) and np.array_equal(back["frame_index"], [2, 3, 4])
     assert tuple(back["joint_names"]) == tuple(jm.JOINT_NAMES) and back["shape"].shape == (8, 3)
+    assert np.array_equal(back["region_residual"], tr.region_residual) and back["edge_residual"].shape == (T,)
     assert "calibration_depth_mm" not in back  # a track given its first pose was not calibrated
     calibrated = jm.Track(**{**vars(tr), "calibration": dict(depth_mm=1834.5)})
     accuracy.save_track(path, calibrated)
