@@ -299,23 +299,20 @@ def score_track(row: dict, tr, seq) -> dict:
                calibration_depth_error=None if tr.calibration is None else
                float(tr.calibration["depth_mm"] / seq.translation[tr.frame_index[0], 2] - 1.0))
     if tr.depth_sd_mm is not None:
-        row["depth_uncertainty"] = depth_uncertainty_counts(tr, seq)
+        row["depth_uncertainty"] = depth_uncertainty_counts(err, tr)
     return row
 
 
-def depth_uncertainty_counts(tr, seq) -> dict:
-    """How many of the elbows' and wrists' depth errors (relative to the shoulders) lie
-    within one and two of the track's reported standard deviations (``Track.depth_sd_mm``),
-    of how many (``experiments/depth_uncertainty.py`` measures it in full)."""
-    if str(HERE) not in sys.path:  # a study worker imports this module by its path
-        sys.path.insert(0, str(HERE))
-    from depth_uncertainty import depth_errors
-
-    from jaxmocap.lifting import DEPTH_JOINTS
+def depth_uncertainty_counts(err, tr) -> dict:
+    """How many of the elbows' and wrists' depth errors (relative to the shoulders; the
+    :class:`jaxmocap.evaluate.MotionErrors` ``err`` of track ``tr``) lie within one and
+    two of the track's reported standard deviations (``Track.depth_sd_mm``), of how many
+    (``experiments/depth_uncertainty.py`` measures it in full)."""
+    from jaxmocap.body import EVAL_JOINTS
 
     names = list(tr.joint_names)
-    err = np.abs(depth_errors(tr.joints, seq.joints[tr.frame_index], names))
-    sd = np.asarray(tr.depth_sd_mm)[:, [names.index(j) for j in DEPTH_JOINTS]]
+    err = np.abs(err.root_relative_dz_mm)
+    sd = np.asarray(tr.depth_sd_mm)[:, [names.index(j) for j in EVAL_JOINTS]]
     ok = np.isfinite(err) & np.isfinite(sd)
     return dict(n=int(ok.sum()), within_1sd=int((err <= sd)[ok].sum()), within_2sd=int((err <= 2 * sd)[ok].sum()))
 

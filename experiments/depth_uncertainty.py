@@ -46,17 +46,15 @@ ONE_SIGMA = 0.6827
 
 def depth_errors(joints, truth, joint_names) -> np.ndarray:
     """(T, 4) mm: the elbows' and wrists' depth relative to the shoulders' midpoint, the
-    estimate's less the truth's (``joints``, ``truth`` (T, J, 3) mm camera frame)."""
+    estimate's less the truth's (``joints``, ``truth`` (T, J, 3) mm camera frame, both
+    with ``joint_names``), in :data:`jaxmocap.lifting.DEPTH_JOINTS` order: the
+    benchmark's own (:func:`jaxmocap.evaluate.root_relative_dz_mm`)."""
+    from jaxmocap.body import EVAL_JOINTS
+    from jaxmocap.evaluate import root_relative_dz_mm
     from jaxmocap.lifting import DEPTH_JOINTS
 
-    idx = [list(joint_names).index(j) for j in DEPTH_JOINTS]
-    sh = [list(joint_names).index(j) for j in ("l_shoulder", "r_shoulder")]
-
-    def rel(j):
-        j = np.asarray(j, np.float64)
-        return j[:, idx, 2] - j[:, sh, 2].mean(-1, keepdims=True)
-
-    return rel(joints) - rel(truth)
+    assert tuple(DEPTH_JOINTS) == tuple(EVAL_JOINTS)  # the lifted joints are the scored ones
+    return root_relative_dz_mm(joints, truth, est_names=joint_names, true_names=joint_names)
 
 
 def calibration(err, sd) -> dict:

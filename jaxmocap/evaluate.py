@@ -158,7 +158,9 @@ class MotionErrors:
       |ratio - 1| over the four bones.
     * ``root_relative_depth_mm`` (T,): the part of the root-relative error along the
       camera's depth axis, the mean over elbows and wrists of |dz| (what a monocular view
-      sees least; the image-plane part is the rest).
+      sees least; the image-plane part is the rest); ``root_relative_dz_mm`` (T, 4) the
+      signed dz of each elbow and wrist (``EVAL_JOINTS`` order), the estimate's less the
+      truth's (:func:`root_relative_dz_mm`).
     """
 
     root_relative_mm: np.ndarray
@@ -172,6 +174,7 @@ class MotionErrors:
     mistrack_mm: float = MISTRACK_ROOT_RELATIVE_MM
     root_relative_depth_mm: np.ndarray | None = None
     bone_length_ratio: dict | None = None
+    root_relative_dz_mm: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -210,6 +213,21 @@ def _jitter(x) -> float:
     return float(np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=-1).mean())
 
 
+def _root_relative(joints) -> np.ndarray:
+    """(T, 2 + 4, 3) shoulders then elbows and wrists -> (T, 4, 3): the elbows and wrists
+    less the shoulders' midpoint (the benchmark's root)."""
+    return joints[:, 2:] - joints[:, :2].mean(1, keepdims=True)
+
+
+def root_relative_dz_mm(joints_est_mm, joints_true_mm, *, est_names=JOINT_NAMES, true_names=JOINT_NAMES) -> np.ndarray:
+    """(T, 4) mm: each elbow's and wrist's (``EVAL_JOINTS``) depth relative to the
+    shoulders' midpoint, the estimate's less the truth's (both (T, J, 3) mm, camera
+    frame): the signed depth part of :func:`motion_errors`' root-relative error."""
+    wanted = SHOULDERS + EVAL_JOINTS
+    return (_root_relative(_named(joints_est_mm, est_names, wanted))[..., 2]
+            - _root_relative(_named(joints_true_mm, true_names, wanted))[..., 2])
+
+
 def motion_errors(joints_est_mm, joints_true_mm, *, est_names=JOINT_NAMES, true_names=JOINT_NAMES,
                   camera: Camera | None = None, est_uv_px=None, absolute: bool = True,
                   mistrack_mm: float = MISTRACK_ROOT_RELATIVE_MM) -> MotionErrors:
@@ -225,10 +243,9 @@ def motion_errors(joints_est_mm, joints_true_mm, *, est_names=JOINT_NAMES, true_
         raise ValueError(f"estimated joints cover {est.shape[0]} frames, the truth {true.shape[0]}")
     if not np.isfinite(est).all():
         raise ValueError("estimated joints contain NaN or inf")
-    rel_e = est[:, 2:] - est[:, :2].mean(1, keepdims=True)
-    rel_t = true[:, 2:] - true[:, :2].mean(1, keepdims=True)
+    rel_e, rel_t = _root_relative(est), _root_relative(true)
     d_rel = np.linalg.norm(rel_e - rel_t, axis=-1)  # (T, 4)
-    d_depth = np.abs(rel_e[..., 2] - rel_t[..., 2]).mean(-1)  # (T,) along the camera's z
+    dz = rel_e[..., 2] - rel_t[..., 2]  # (T, 4) along the camera's z
     d_abs = np.linalg.norm(est[:, 2:] - true[:, 2:], axis=-1).mean(-1) if absolute else None
     image = None
     if camera is not None:
@@ -246,7 +263,8 @@ def motion_errors(joints_est_mm, joints_true_mm, *, est_names=JOINT_NAMES, true_
         root_relative_mm=d_rel.mean(-1), absolute_mm=d_abs, image_px=image,
         per_joint_root_relative_mm={j: float(d_rel[:, k].mean()) for k, j in enumerate(EVAL_JOINTS)},
         mistracked=(d_rel > mistrack_mm).any(-1), jitter_mm=_jitter(rel_e), true_jitter_mm=_jitter(rel_t),
-        bone_std_mm=bones, mistrack_mm=float(mistrack_mm), root_relative_depth_mm=d_depth, bone_length_ratio=ratios)
+        bone_std_mm=bones, mistrack_mm=float(mistrack_mm), root_relative_depth_mm=np.abs(dz).mean(-1),
+        bone_length_ratio=ratios, root_relative_dz_mm=dz)
 
 
 def summarise_clips(per_clip: dict[str, dict]) -> dict:

@@ -467,7 +467,9 @@ def test_the_benchmark_scores_the_depth_uncertainty():
     tr = jm.Track(angles=np.asarray(seq.angles), translation=np.asarray(seq.translation), joints=joints,
                   region_residual=np.zeros(len(joints)), edge_residual=np.zeros(len(joints)),
                   seconds=np.zeros(len(joints)), shape=np.ones((8, 3)), camera=seq.camera, depth_sd_mm=sd)
-    c = accuracy.depth_uncertainty_counts(tr, seq)
+    from jaxmocap.evaluate import motion_errors
+
+    c = accuracy.depth_uncertainty_counts(motion_errors(tr.joints, seq.joints, camera=seq.camera), tr)
     T = len(joints)
     assert c == dict(n=4 * T, within_1sd=3 * T, within_2sd=4 * T)
     rows = [dict(tracker="registration", split="validation", depth_uncertainty=c),
