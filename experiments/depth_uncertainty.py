@@ -109,7 +109,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"--tracks: no saved tracks (*.npz) in {args.tracks}; run accuracy.py --save-tracks")
 
     import jaxmocap as jm
-    from jaxmocap.lifting import DEPTH_JOINTS
+    from jaxmocap.lifting import DEPTH_JOINTS, DepthLiftingConfig
 
     clips, errs, sds = {}, [], []
     for f in files:
@@ -135,8 +135,8 @@ def main(argv=None) -> int:
     rows = [("all, as saved", report["all"])]
     if args.fit:
         floor, scale = fit_sd_model(err, sd)
-        report["fitted"] = dict(sd_floor_mm=floor, spread_scale=scale,
-                                all=calibration(err, np.sqrt(floor ** 2 + (scale * sd) ** 2)))
+        fitted = DepthLiftingConfig(spread_scale=scale, sd_floor_mm=floor)
+        report["fitted"] = dict(sd_floor_mm=floor, spread_scale=scale, all=calibration(err, fitted.depth_sd_mm(sd)))
         rows.append((f"all, fitted (floor {floor:.1f} mm, scale {scale:.3f})", report["fitted"]["all"]))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -59,7 +59,7 @@ a brute-force search over about ten thousand 12-D points is a few hundred thousa
 multiply-adds, well under a millisecond.  A Gaussian mixture's conditional mean (linear
 experts, compact) was measured and is worse: its experts extrapolate where the data are
 thin (experiments/README.md, "Depth lifted from the image").  :func:`lift_depths_reference`
-is the plain NumPy reference the tests compare :func:`lift_depths` with.
+is the plain NumPy reference the tests compare :func:`lift_distribution` with.
 """
 
 from __future__ import annotations
@@ -282,7 +282,7 @@ def typicality(lifter: DepthLifter, distance):
 
 def lift_depths_reference(features_train, depths_train, features, neighbours: int):
     """:func:`lift_distribution` in plain NumPy (float64, one query at a time): the
-    reference.  Returns (depths, distance, spread)."""
+    reference.  Returns a :class:`LiftedDepths` of NumPy arrays."""
     X, Y = np.asarray(features_train, np.float64), np.asarray(depths_train, np.float64)
     out, dist, spread = [], [], []
     for x in np.asarray(features, np.float64).reshape(-1, X.shape[1]):
@@ -294,8 +294,8 @@ def lift_depths_reference(features_train, depths_train, features, neighbours: in
         spread.append(np.sqrt((w[:, None] * (Y[idx] - mean) ** 2).sum(0) / w.sum()))
         dist.append(d[idx].mean())
     lead = np.shape(features)[:-1]
-    return (np.asarray(out).reshape(lead + (Y.shape[1],)), np.asarray(dist).reshape(lead),
-            np.asarray(spread).reshape(lead + (Y.shape[1],)))
+    return LiftedDepths(np.asarray(out).reshape(lead + (Y.shape[1],)), np.asarray(spread).reshape(lead + (Y.shape[1],)),
+                        np.asarray(dist).reshape(lead))
 
 
 # --- the pose ---------------------------------------------------------------------------

@@ -36,13 +36,13 @@ def test_the_lookup_is_its_numpy_reference():
     lifter = DepthLifter(X, Y, [0.5, 1.0])
     for k in (1, 17, 600, 5000):  # more neighbours than frames: all of them
         depths, distance = lift_depths(lifter, q, k, return_distance=True)
-        ref_depths, ref_distance, ref_spread = lift_depths_reference(X, Y, q, k)
-        np.testing.assert_allclose(np.asarray(depths), ref_depths, atol=2e-5, err_msg=f"k={k}")
-        np.testing.assert_allclose(np.asarray(distance), ref_distance, rtol=1e-5, err_msg=f"k={k}")
+        ref = lift_depths_reference(X, Y, q, k)
+        np.testing.assert_allclose(np.asarray(depths), ref.depths, atol=2e-5, err_msg=f"k={k}")
+        np.testing.assert_allclose(np.asarray(distance), ref.distance, rtol=1e-5, err_msg=f"k={k}")
         np.testing.assert_array_equal(np.asarray(lift_depths(lifter, q, k)), np.asarray(depths))
         dist = lift_distribution(lifter, q, k)
         np.testing.assert_array_equal(np.asarray(dist.depths), np.asarray(depths))
-        np.testing.assert_allclose(np.asarray(dist.spread), ref_spread, atol=2e-5, err_msg=f"k={k}")
+        np.testing.assert_allclose(np.asarray(dist.spread), ref.spread, atol=2e-5, err_msg=f"k={k}")
         assert dist.spread.shape == (2, 5, 4) and dist.distance.shape == (2, 5)
     # a query on a training frame with one neighbour gives that frame's depths
     np.testing.assert_allclose(np.asarray(lift_depths(lifter, X[7], 1)), Y[7], atol=1e-6)
