@@ -113,6 +113,16 @@ class TrackerConfig:
     #: 163.2 / 163.7 / 165.5 mm), the least error of those tried (experiments/README.md,
     #: "Offline smoothing")
     offline_smoothing_frames: float = 1.0
+    #: 2-D keypoints of the shoulders, elbows and wrists from the arm keypoint network
+    #: (an extension, :mod:`jaxmocap.armnet`: read from the front end's label map, the
+    #: costs' own input) for every frame given no detector's keypoints; the trackers add
+    #: them through their keypoint term (``RegistrationConfig.keypoint_weight``, whose
+    #: 3.0 and scale 8 px were again the best of those tried with them, on the
+    #: development set's validation clips, first 60 frames: 127.0 mm against 155.3
+    #: without the network, 135.1 at scale 4 px; weight 1 / 3 / 6 with an earlier fit
+    #: 139.3 / 126.3 / 132.7 mm; experiments/README.md, "Arm keypoints from the
+    #: segmentation").  False: the silhouette costs alone, as in the thesis
+    arm_keypoints: bool = True
     progress: bool = True
 
     def __post_init__(self):
@@ -298,6 +308,11 @@ class Session:
         self._start_problem: str | None = None  # why the last frame tried could not start
         self._keypointed = False  # keypoints were given with a frame
         self._lifter = None if self.config.depth_lifting is None else DepthLifter.load_default()
+        self._arm_keypoints = None
+        if self.config.arm_keypoints:
+            from .armnet import ArmKeypoints
+
+            self._arm_keypoints = ArmKeypoints()
 
     def push(self, image, keypoints=None) -> FrameEstimate | None:
         """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size (None: still
@@ -395,6 +410,8 @@ class Session:
         return self._step(observation, time.perf_counter())
 
     def _step(self, observation, t0: float) -> FrameEstimate | None:
+        if self._arm_keypoints is not None and observation.keypoints is None:
+            observation = observation.with_keypoints(self._arm_keypoints(observation))
         if self.state is None:
             from .calibrate import CalibrationError
 

@@ -17,15 +17,15 @@ PF = dataclasses.replace(FAST, particle_filter=ParticleFilterConfig(n_particles=
 #: and luminance_threshold)
 THESIS_FRONTEND = jm.FrontendConfig(new_edge_gradient=0.0, luminance_threshold=0.0)
 #: and the registration (before RegistrationConfig.pose_prior_weight), its estimates as
-#: they are (before TrackerConfig.depth_lifting, output_smoothing and offline_smoothing_frames)
+#: they are (before TrackerConfig.depth_lifting, output_smoothing, offline_smoothing_frames and arm_keypoints)
 GOLDEN_FAST = dataclasses.replace(FAST, frontend=THESIS_FRONTEND, output_smoothing=0.0, offline_smoothing_frames=0.0,
-                                  depth_lifting=None,
+                                  depth_lifting=None, arm_keypoints=False,
                                   registration=dataclasses.replace(FAST.registration, pose_prior_weight=0.0))
 #: and the filter (before the ablation's defaults: partitioned sampling on, no moves, no prior)
 GOLDEN_FILTER = ParticleFilterConfig.thesis(n_particles=48)
 GOLDEN_PF = dataclasses.replace(PF, particle_filter=GOLDEN_FILTER, frontend=THESIS_FRONTEND,
                                 registration=GOLDEN_FAST.registration, output_smoothing=0.0,
-                                offline_smoothing_frames=0.0, depth_lifting=None)
+                                offline_smoothing_frames=0.0, depth_lifting=None, arm_keypoints=False)
 GOLDEN = Path(__file__).parent / "data" / "golden_tracks.npz"
 
 

@@ -30,7 +30,8 @@ from jaxmocap.synth import make_sequence
 
 FAST = jm.TrackerConfig(registration=jm.RegistrationConfig(region_iters=40, edge_iters=20, pose_prior_weight=0.0),
                         progress=False, frontend=jm.FrontendConfig(new_edge_gradient=0.0, luminance_threshold=0.0),
-                        output_smoothing=0.0, offline_smoothing_frames=0.0, depth_lifting=None)
+                        output_smoothing=0.0, offline_smoothing_frames=0.0, depth_lifting=None,
+                        arm_keypoints=False)
 # the filter as it was then (the defaults before the ablation's: partitioned sampling, no moves, no prior)
 PF = dataclasses.replace(FAST, particle_filter=ParticleFilterConfig.thesis(n_particles=48))
 

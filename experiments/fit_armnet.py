@@ -1,0 +1,242 @@
+"""Train the shipped arm keypoint network (:mod:`jaxmocap.armnet`) on the frames of
+``experiments/keypoint_set.py``, and measure it on the development set's front end.
+
+    python experiments/fit_armnet.py --set data/keypoint_set [DIR ...] [--out jaxmocap/data/armnet.npz]
+                                     [--steps 3000] [--batch 32] [--seed 0]
+    python experiments/fit_armnet.py --evaluate [--net jaxmocap/data/armnet.npz]
+                                     --devset data/devset [--split validation]
+
+Training: a tenth of the takes (drawn with ``--seed``; every window of a take) is held out; every batch is
+augmented (a mirror image with the left and right joints swapped, half the time; a
+random similarity transform, up to 10 degrees, +-15 % scale, 12 px shift; one frame in
+five with the true class maps in place of the front end's), and the loss is the
+negative log-likelihood of a 2-D Laplace error with the network's scale. Adam
+(optax), the learning rate on a cosine schedule. The held-out takes' mean error per
+joint (px at 160x120) is written into the file's info. About 0.2 s per step on 2 cores.
+
+Evaluation: the front end started on each clip of ``--split`` as a tracker starts it and
+run on every frame; the network's positions against the true projections, px at the
+clips' own size (320x240), per joint, beside the registration's own (from
+``accuracy.py --save-tracks`` tracks under ``--tracks``, when given).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+#: the left joint of each keypoint row's mirror image (KEYPOINT_JOINTS: l_* then r_*)
+MIRROR = (3, 4, 5, 0, 1, 2)
+TRUE_LABELS_SHARE = 0.2
+
+
+def load_set(directories) -> tuple[list[str], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Every started take of the sets in ``directories``: (names, labels, true labels, keypoints)."""
+    names, labels, truth, kps = [], [], [], []
+    for directory in directories:
+        index = json.loads((Path(directory) / "index.json").read_text())
+        for e in index["takes"]:
+            if not e.get("started"):
+                continue
+            with np.load(Path(directory) / e["file"]) as d:
+                names.append(e["source"])
+                labels.append(d["labels"])
+                truth.append(d["true_labels"])
+                kps.append(d["keypoints"])
+    return names, labels, truth, kps
+
+
+def augment(rng, labels: np.ndarray, keypoints: np.ndarray, size=(160, 120)) -> tuple[np.ndarray, np.ndarray]:
+    """One label map and its keypoints (6, 2), mirrored half the time and moved by a
+    random similarity transform (nearest-neighbour)."""
+    import cv2
+
+    w, h = size
+    kp = keypoints.copy()
+    if rng.uniform() < 0.5:
+        labels = labels[:, ::-1]
+        kp = kp[list(MIRROR)]
+        kp[:, 0] = (w - 1) - kp[:, 0]
+    angle = rng.uniform(-10, 10)
+    scale = rng.uniform(0.85, 1.15)
+    m = cv2.getRotationMatrix2D((w / 2, h / 2), angle, scale)
+    m[:, 2] += rng.uniform(-12, 12, 2)
+    out = cv2.warpAffine(np.ascontiguousarray(labels), m, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
+    kp = kp @ m[:, :2].T + m[:, 2]
+    return out, kp.astype(np.float32)
+
+
+def batches(rng, labels, truth, kps, batch: int):
+    """Endless augmented batches (labels (B, 120, 160) int32, keypoints (B, 6, 2), weights (B, 6))."""
+    sizes = np.array([len(x) for x in labels])
+    p = sizes / sizes.sum()
+    while True:
+        L, K = [], []
+        for _ in range(batch):
+            i = rng.choice(len(labels), p=p)
+            t = rng.integers(sizes[i])
+            src = truth[i][t] if rng.uniform() < TRUE_LABELS_SHARE else labels[i][t]
+            a, k = augment(rng, src, kps[i][t])
+            L.append(a)
+            K.append(k)
+        K = np.stack(K)
+        inside = (K[..., 0] > -8) & (K[..., 0] < 168) & (K[..., 1] > -8) & (K[..., 1] < 128)
+        yield np.stack(L).astype(np.int32), K, inside.astype(np.float32)
+
+
+def loss_fn(net, labels, keypoints, weights):
+    import jax
+    import jax.numpy as jnp
+
+    pos, scale = jax.vmap(net)(labels)
+    err = jnp.sqrt(jnp.sum((pos - keypoints) ** 2, axis=-1) + 1e-6)
+    nll = err / scale + 2.0 * jnp.log(scale)
+    return jnp.sum(nll * weights) / jnp.maximum(jnp.sum(weights), 1.0)
+
+
+def held_out_errors(net, labels, kps) -> tuple[np.ndarray, float]:
+    """Mean error per joint (px at 160x120) on the held-out frames, and the median scale."""
+    from jaxmocap import armnet
+
+    errs, scales = [], []
+    for L, K in zip(labels, kps):
+        for s in range(0, len(L), 64):
+            pos, sc = armnet.predict_batch(net, np.asarray(L[s:s + 64], np.int32))
+            errs.append(np.linalg.norm(np.asarray(pos) - K[s:s + 64], axis=-1))
+            scales.append(np.asarray(sc))
+    return np.concatenate(errs).mean(0), float(np.median(np.concatenate(scales)))
+
+
+def train(args) -> int:
+    import equinox as eqx
+    import jax
+    import optax
+
+    from jaxmocap import armnet
+    from jaxmocap.keypoints import KEYPOINT_JOINTS
+
+    names, labels, truth, kps = load_set(args.set)
+    rng = np.random.default_rng(args.seed)
+    sources = sorted(set(names))  # a take's windows stay together
+    held_sources = {sources[i] for i in rng.permutation(len(sources))[:max(1, len(sources) // 10)]}
+    held = [i for i, n in enumerate(names) if n in held_sources]
+    kept = [i for i, n in enumerate(names) if n not in held_sources]
+    n_held = len(held_sources)
+    print(f"{len(names)} windows of {len(sources)} takes, {sum(len(x) for x in labels)} frames; {n_held} takes "
+          "held out", flush=True)
+    net = armnet.ArmNet(jax.random.PRNGKey(args.seed), args.width)
+    schedule = optax.warmup_cosine_decay_schedule(0.0, args.lr, min(100, args.steps // 10), args.steps, args.lr * 0.02)
+    opt = optax.adam(schedule)
+    state = opt.init(eqx.filter(net, eqx.is_array))
+
+    @eqx.filter_jit
+    def step(net, state, L, K, W):
+        loss, grads = eqx.filter_value_and_grad(loss_fn)(net, L, K, W)
+        updates, state = opt.update(grads, state, eqx.filter(net, eqx.is_array))
+        return eqx.apply_updates(net, updates), state, loss
+
+    gen = batches(rng, [labels[i] for i in kept], [truth[i] for i in kept], [kps[i] for i in kept], args.batch)
+    t0 = time.perf_counter()
+    running = []
+    for it in range(args.steps):
+        L, K, W = next(gen)
+        net, state, loss = step(net, state, L, K, W)
+        running.append(float(loss))
+        if (it + 1) % 250 == 0:
+            e, _ = held_out_errors(net, [labels[i] for i in held], [kps[i] for i in held])
+            print(f"step {it + 1}: loss {np.mean(running):.3f}, held-out {e.mean():.2f} px "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            running = []
+    errors, median_scale = held_out_errors(net, [labels[i] for i in held], [kps[i] for i in held])
+    info = dict(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, width=args.width,
+                takes=len(sources) - n_held, windows=len(kept), held_out_takes=int(n_held),
+                frames=int(sum(len(labels[i]) for i in kept)),
+                held_out_error_px={j: round(float(v), 2) for j, v in zip(KEYPOINT_JOINTS, errors)},
+                median_scale_px=round(median_scale, 3), input_size=list(armnet.INPUT_SIZE),
+                seconds=round(time.perf_counter() - t0, 1),
+                credit=json.loads((Path(args.set[0]) / "index.json").read_text())["credit"],
+                sources=sources, left_out=sorted({t for d in args.set
+                                                 for t in json.loads((Path(d) / "index.json").read_text())
+                                                 .get("left_out", [])}))
+    armnet.save(args.out, net, info)
+    print(json.dumps({k: v for k, v in info.items() if k not in ("sources", "left_out")}, indent=1))
+    return 0
+
+
+def clip_errors(net, seq, start_frontend) -> dict:
+    """The network's error per joint (px at the clip's size) over the frames from the
+    front end's start, on one clip."""
+    from jaxmocap import armnet
+    from jaxmocap.keypoints import KEYPOINT_ROWS
+    from jaxmocap.track import resize_to
+
+    import jaxmocap as jm
+
+    fe, start, wc = start_frontend(seq, jm.FrontendConfig(), armnet.INPUT_SIZE)
+    if fe is None:
+        return dict(started=False)
+    L = []
+    for t in range(start, seq.n_frames):
+        r = fe.process(resize_to(seq.frames[t], wc))
+        lab = np.asarray(r.labels, np.int32).copy()
+        lab[(lab == 0) & np.asarray(r.foreground)] = 4
+        L.append(lab)
+    pos, _ = armnet.predict_batch(net, np.stack(L))
+    ratio = seq.camera.width / wc.width
+    true_px, _ = seq.camera.project_np(np.asarray(seq.joints)[start:, list(KEYPOINT_ROWS)])
+    err = np.linalg.norm(np.asarray(pos) * ratio + (ratio - 1) / 2 - true_px, axis=-1)
+    return dict(started=True, start=int(start), error_px=err.mean(0).tolist(), mean_px=float(err.mean()))
+
+
+def evaluate(args) -> int:
+    import jaxmocap as jm
+    from jaxmocap import armnet
+    from jaxmocap.keypoints import KEYPOINT_JOINTS
+    from segmentation_devset import start_frontend
+
+    net = armnet.load(args.net)
+    manifest = json.loads((Path(args.devset) / "manifest.json").read_text())
+    rows = []
+    for name in manifest["splits"][args.split]:
+        r = clip_errors(net, jm.load_sequence(Path(args.devset) / "clips" / f"{name}.npz"), start_frontend)
+        rows.append((name, r))
+        if r["started"]:
+            print(f"{name}: {r['mean_px']:.2f} px  " + " ".join(f"{v:.1f}" for v in r["error_px"]), flush=True)
+    done = [r for _, r in rows if r["started"]]
+    per_joint = np.mean([r["error_px"] for r in done], axis=0)
+    print(f"mean over {len(done)} clips: {np.mean([r['mean_px'] for r in done]):.2f} px; "
+          + ", ".join(f"{j} {v:.1f}" for j, v in zip(KEYPOINT_JOINTS, per_joint)))
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--set", nargs="+", default=["data/keypoint_set"], metavar="DIR",
+                    help="one or more sets of experiments/keypoint_set.py")
+    ap.add_argument("--out", default=None, metavar="FILE", help="default: jaxmocap/data/armnet.npz")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--width", type=int, default=32)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--evaluate", action="store_true", help="measure a network on the development set's front end")
+    ap.add_argument("--net", default=None, metavar="FILE")
+    ap.add_argument("--devset", default="data/devset", metavar="DIR")
+    ap.add_argument("--split", default="validation", choices=("validation", "test"))
+    args = ap.parse_args(argv)
+    from jaxmocap import armnet
+
+    args.out = args.out or str(armnet.DEFAULT_FILE)
+    args.net = args.net or str(armnet.DEFAULT_FILE)
+    return evaluate(args) if args.evaluate else train(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

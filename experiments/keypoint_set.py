@@ -1,0 +1,188 @@
+"""Make the training frames of the arm keypoint network (:mod:`jaxmocap.armnet`): the
+front end's segmentation of rendered real human motion, beside the true image
+positions of the shoulders, elbows and wrists.
+
+    python experiments/keypoint_set.py --mirror DIR [--devset data/devset] [--out data/keypoint_set]
+                                       [--takes 200] [--frames 80] [--seed 0] [--workers 2]
+
+``DIR`` is a clone (or a git directory) of BandaiNamcoResearchInc/Bandai-Namco-Research-
+Motiondataset; only its allowed contents are listed and read (:mod:`motion_data`; the
+reserved ones never are). The takes are those ``experiments/fit_prior.py`` lists (every
+take the development set uses left out), drawn every (dataset, content) in turn. Each take gives one window of
+``--frames`` frames at 25 fps (its start drawn), staged as the development set stages a
+clip (:mod:`make_devset`: the camera 1.2-2.5 m away and up to 25 degrees around the
+subject's initial facing, the avatar's proportions and colours drawn, one of the
+scene styles with a scene seed of its own, sensor noise) and rendered by the separate
+avatar (:mod:`jaxmocap.synth`). The front end is started on it as a tracker starts it
+(``segmentation_devset.start_frontend``) and run on every frame from there.
+
+Writes ``OUT/NAME.npz`` per take: ``labels`` (T, 120, 160) uint8 (the front end's
+classes, 4 where it is silhouette but unlabelled), ``keypoints`` (T, 6, 2) float32 px
+at 160x120 in :data:`jaxmocap.keypoints.KEYPOINT_JOINTS` order, ``true_labels`` (the
+true class maps at 160x120); ``OUT/index.json`` lists the takes and the development
+set's takes left out. A rerun keeps the takes
+written. About 1 s per frame on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from fit_prior import drawn_takes  # noqa: E402
+from make_devset import (DISTANCE_MM, FPS, HAIRS_BGR, MAX_DEVIATION, MAX_YAW_DEG, SHIRTS_BGR, SIZE,  # noqa: E402
+                         SKINS_BGR, STYLES)
+from motion_data import CREDIT, Mirror  # noqa: E402
+
+WORKING_SIZE = (160, 120)
+#: the label written where the front end's silhouette has no class
+UNLABELLED = 4
+
+
+def take_settings(index: int, seed: int) -> dict:
+    """The staging of take ``index``: drawn from (seed, index), apart from the development set's draws."""
+    rng = np.random.default_rng([seed, index, 0x4B5E7])
+    return dict(distance_mm=float(rng.uniform(*DISTANCE_MM)), yaw_deg=float(rng.uniform(-MAX_YAW_DEG, MAX_YAW_DEG)),
+                background=STYLES[int(rng.integers(len(STYLES)))], noise_sigma=float(rng.uniform(1.5, 3.5)),
+                shirt_bgr=SHIRTS_BGR[rng.integers(len(SHIRTS_BGR))], skin_bgr=SKINS_BGR[rng.integers(len(SKINS_BGR))],
+                hair_bgr=HAIRS_BGR[rng.integers(len(HAIRS_BGR))], subject_seed=int(rng.integers(1 << 30)),
+                scene_seed=int(rng.integers(1 << 30)) ^ 0x5A5A5A, start=float(rng.uniform()))
+
+
+def balanced(takes: list[str], n: int, seed: int, max_windows: int = 8) -> list[str]:
+    """``n`` of ``takes``, every (dataset, content) in turn (shuffled within each with
+    ``seed``), so that contents with few takes (a dance, a response) count about as
+    much as those with many (the second dataset's walks and runs): a content whose takes
+    run out gives its takes again (another window, another staging), up to
+    ``max_windows`` times each."""
+    from motion_data import check_allowed
+
+    rng = np.random.default_rng([seed, 0x7A4E])
+    groups: dict[tuple, list[str]] = {}
+    for t in takes:
+        info = check_allowed(t)
+        groups.setdefault((info["dataset"], info["content"]), []).append(t)
+    queues = [[g[i] for i in rng.permutation(len(g))] for _, g in sorted(groups.items())]
+    out = []
+    for k in range(max(len(q) for q in queues) * max_windows):
+        out += [q[k % len(q)] for q in queues if k < len(q) * max_windows]
+        if len(out) >= n:
+            break
+    return out[:n]
+
+
+def frontend_labels(seq) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """The front end's labels (T', 120, 160) from its start frame on, the true class maps
+    beside them and the start frame; None where the front end does not start."""
+    import cv2
+
+    import jaxmocap as jm
+    from segmentation_devset import start_frontend
+    from jaxmocap.track import resize_to
+
+    fe, start, wc = start_frontend(seq, jm.FrontendConfig(), WORKING_SIZE)
+    if fe is None:
+        return None
+    labels, truth = [], []
+    for t in range(start, seq.n_frames):
+        r = fe.process(resize_to(seq.frames[t], wc))
+        lab = np.asarray(r.labels, np.uint8).copy()
+        lab[(lab == 0) & np.asarray(r.foreground)] = UNLABELLED
+        labels.append(lab)
+        truth.append(cv2.resize(np.asarray(seq.class_maps[t], np.uint8), (wc.width, wc.height),
+                                interpolation=cv2.INTER_NEAREST))
+    return np.stack(labels), np.stack(truth), start
+
+
+def build_take(mirror_path: str, name: str, index: int, seed: int, frames: int, out: str) -> dict:
+    """Render one take's window, run the front end on it and write its arrays."""
+    from jaxmocap.camera import working_camera
+    from jaxmocap.io.bvh_read import read_bvh
+    from jaxmocap.keypoints import KEYPOINT_ROWS
+    from jaxmocap.retarget import RetargetConfig, resample_motion, retarget
+    from jaxmocap.synth import AvatarSubject, RenderSettings, motion_sequence
+
+    t0 = time.perf_counter()
+    s = take_settings(index, seed)
+    motion = read_bvh(Mirror(mirror_path).read_text(name))
+    r = retarget(motion, RetargetConfig(camera_distance_mm=s["distance_mm"], camera_yaw_deg=s["yaw_deg"]))
+    angles, translation = resample_motion(r.angles, r.translation, r.fps, FPS)
+    first = int(s["start"] * max(0, len(angles) - frames))
+    angles, translation = angles[first:first + frames], translation[first:first + frames]
+    subject = AvatarSubject.random(s["subject_seed"], max_deviation=MAX_DEVIATION, shirt_bgr=s["shirt_bgr"],
+                                   skin_bgr=s["skin_bgr"], hair_bgr=s["hair_bgr"])
+    seq = motion_sequence(angles, translation, fps=FPS, width=SIZE[0], height=SIZE[1], subject=subject,
+                          background=s["background"], seed=s["scene_seed"], n_background=25,
+                          settings=RenderSettings(noise_sigma=s["noise_sigma"]), name=Path(name).stem)
+    got = frontend_labels(seq)
+    entry = dict(source=name, index=index, background=s["background"], distance_mm=round(s["distance_mm"]),
+                 first_frame_25fps=first, frames=len(angles))
+    if got is None:
+        entry.update(started=False, seconds=round(time.perf_counter() - t0, 1))
+        return entry
+    labels, truth, start = got
+    wc = working_camera(seq.camera, WORKING_SIZE)
+    px, _ = wc.project_np(np.asarray(seq.joints)[start:, list(KEYPOINT_ROWS)])
+    stem = f"{index:03d}_{Path(name).stem}"
+    np.savez_compressed(Path(out) / f"{stem}.npz", labels=labels, true_labels=truth,
+                        keypoints=px.astype(np.float32))
+    entry.update(started=True, file=f"{stem}.npz", start_frame=int(start), seconds=round(time.perf_counter() - t0, 1))
+    return entry
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--mirror", required=True, metavar="DIR", help="a clone or git directory of the motion dataset")
+    ap.add_argument("--devset", default="data/devset", metavar="DIR", help="its takes are left out")
+    ap.add_argument("--out", default="data/keypoint_set", metavar="DIR")
+    ap.add_argument("--takes", type=int, default=200, help="number of takes (default 200)")
+    ap.add_argument("--frames", type=int, default=80, help="frames per take at 25 fps (default 80)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    mirror, _, left_out, takes = drawn_takes(args.mirror, args.devset, per_group=100, seed=args.seed)
+    takes = balanced(takes, args.takes, args.seed)
+    index_path = out / "index.json"
+    old = {(e["index"], e["source"]): e for e in json.loads(index_path.read_text())["takes"]} \
+        if index_path.exists() else {}
+    entries = {i: old[i, t] for i, t in enumerate(takes) if (i, t) in old}
+    todo = [(i, t) for i, t in enumerate(takes) if (i, t) not in old]
+    print(f"{len(takes)} takes ({len(entries)} already built)", flush=True)
+
+    def write_index():
+        index_path.write_text(json.dumps(dict(credit=CREDIT, seed=args.seed, frames=args.frames,
+                                              working_size=list(WORKING_SIZE), left_out=sorted(left_out),
+                                              takes=[entries[i] for i in sorted(entries)]), indent=1) + "\n")
+
+    with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
+        futures = {pool.submit(build_take, str(mirror.path), t, i, args.seed, args.frames, str(out)): i
+                   for i, t in todo}
+        for fut in futures:
+            i = futures[fut]
+            try:
+                entries[i] = fut.result()
+            except (ValueError, FileNotFoundError) as e:
+                print(f"{takes[i]}: skipped ({e})", flush=True)
+                continue
+            e = entries[i]
+            print(f"{i:03d} {Path(e['source']).name}: {'started' if e['started'] else 'did not start'}, "
+                  f"{e['seconds']:.0f} s", flush=True)
+            write_index()
+    write_index()
+    n = sum(e.get("started", False) for e in entries.values())
+    print(f"wrote {index_path}: {n} of {len(entries)} takes started")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,163 @@
+"""The arm keypoint network (jaxmocap.armnet): its pieces against direct computations,
+the file round trip and its errors, the shipped network on label maps of the model's
+own rendering (poses it was not trained on), its fit's reproducibility under a seed,
+and the tracker's option."""
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmocap as jm
+from jaxmocap import armnet
+from jaxmocap.keypoints import KEYPOINT_ROWS
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+
+
+def test_soft_argmax_finds_a_peak_and_the_mean_of_two():
+    logits = jnp.full((2, 30, 40), -50.0)
+    logits = logits.at[0, 3, 7].set(50.0)
+    logits = logits.at[1, 10, 20].set(50.0).at[1, 20, 30].set(50.0)
+    xy = np.asarray(armnet.soft_argmax(logits))
+    np.testing.assert_allclose(xy[0], [7, 3], atol=1e-4)
+    np.testing.assert_allclose(xy[1], [25, 15], atol=1e-4)
+
+
+def test_encode_gives_one_plane_per_label_and_the_coordinates():
+    lab = np.zeros((120, 160), np.int32)
+    lab[10:20, 30:40] = 2
+    lab[50, 60] = 4
+    x = np.asarray(armnet.encode(lab))
+    assert x.shape == (armnet.N_LABELS + 2, 120, 160)
+    assert x[1].sum() == 100 and x[1, 15, 35] == 1 and x[3, 50, 60] == 1 and x[0].sum() == 0
+    np.testing.assert_allclose(x[4, 0, [0, -1]], [-1, 1])
+    np.testing.assert_allclose(x[5, [0, -1], 0], [-1, 1])
+
+
+def test_input_labels_marks_the_unlabelled_silhouette_and_resizes():
+    lab = np.zeros((240, 320), np.int32)
+    fg = np.zeros((240, 320), bool)
+    lab[100:120, 100:140] = 3
+    fg[100:140, 100:140] = True
+    x = armnet.input_labels(lab, fg)
+    assert x.shape == (120, 160)
+    assert (x == 3).sum() == 200 and (x == 4).sum() == 200 and set(np.unique(x)) == {0, 3, 4}
+
+
+def test_a_saved_network_loads_and_predicts_the_same(tmp_path):
+    net = armnet.ArmNet(jax.random.PRNGKey(3), width=8)
+    path = tmp_path / "net.npz"
+    armnet.save(path, net, dict(median_scale_px=2.0, note="test"))
+    back = armnet.load(path)
+    lab = np.random.default_rng(0).integers(0, 5, (120, 160)).astype(np.int32)
+    for a, b in zip(armnet.predict(net, lab), armnet.predict(back, lab)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert armnet.load_info(path)["note"] == "test"
+    with pytest.raises(ValueError, match="no file"):
+        armnet.load(tmp_path / "missing.npz")
+    other = tmp_path / "other.npz"
+    np.savez(other, width=np.array(8), p00=np.zeros(3), info=np.array("{}"))
+    with pytest.raises(ValueError, match="do not fit"):
+        armnet.load(other)
+
+
+def _model_label_maps(gesture, frames):
+    """Label maps (T, 120, 160) of the model's own rendering of a gesture, and the true
+    keypoints (T, 6, 2) px at that size."""
+    from jaxmocap.render.reference import render_labels_reference
+    from jaxmocap.synth import gesture_trajectory
+
+    cam = jm.Camera.default()
+    wc = jm.camera.working_camera(cam, armnet.INPUT_SIZE)
+    model = jm.default_model()
+    angles, trans = gesture_trajectory(gesture, 165, 0)
+    labels, truth = [], []
+    for t in frames:
+        labels.append(np.asarray(render_labels_reference(angles[t], trans[t], model=model, camera=wc)))
+        j = np.asarray(jm.joints_cam_mm(jnp.asarray(angles[t], jnp.float32), jnp.asarray(trans[t], jnp.float32)))
+        truth.append(wc.project_np(j[list(KEYPOINT_ROWS)])[0])
+    return np.stack(labels).astype(np.int32), np.stack(truth)
+
+
+def test_the_shipped_network_finds_the_arms_of_the_models_rendering():
+    """The network was trained on the front end's segmentation of another renderer's
+    avatar playing motion capture; the model's own hard label maps of the four gestures
+    are another renderer and other motion."""
+    info = armnet.load_info()
+    assert info["takes"] > TRAINING_TAKES and info["median_scale_px"] > 0
+    net = armnet.load()
+    errors = []
+    for g in ("raising_arms", "joy", "exclaiming", "asking"):
+        labels, truth = _model_label_maps(g, range(0, 165, 15))
+        pos, scale = armnet.predict_batch(net, labels)
+        errors.append(np.linalg.norm(np.asarray(pos) - truth, axis=-1))
+        assert np.all(np.asarray(scale) > 0)
+    err = np.concatenate(errors)  # (frames, 6) px at 160x120
+    print("mean error per joint (px):", err.mean(0).round(2))
+    assert err[:, [0, 3]].mean() < SHOULDER_PX
+    assert err[:, [1, 2, 4, 5]].mean() < ARM_PX
+    # a network that ignores its input would be wherever the arms usually are
+    mean_pose_error = np.linalg.norm(np.concatenate([truth]) - truth.mean(0), axis=-1)
+    assert err[:, [2, 5]].mean() < 0.5 * mean_pose_error[:, [2, 5]].mean()
+
+
+def test_the_shipped_network_was_trained_on_allowed_takes_apart_from_the_development_set():
+    from motion_data import check_allowed
+
+    info = armnet.load_info()
+    assert len(info["sources"]) == info["takes"] + info["held_out_takes"]
+    assert len(info["left_out"]) >= 30 and not set(info["sources"]) & set(info["left_out"])
+    for source in info["sources"]:
+        check_allowed(source)  # raises on a reserved content
+    assert "CC BY-NC 4.0" in info["credit"]
+
+
+def test_the_fit_is_reproducible_under_a_seed(tmp_path):
+    pytest.importorskip("optax")
+    import fit_armnet
+
+    rng = np.random.default_rng(0)
+    d = tmp_path / "set"
+    d.mkdir()
+    labels, truth = _model_label_maps("joy", range(0, 165, 20))
+    takes = []
+    for i in range(3):
+        np.savez(d / f"{i}.npz", labels=labels, true_labels=labels, keypoints=truth + rng.normal(0, 1, truth.shape))
+        takes.append(dict(source=f"t{i}.bvh", index=i, started=True, file=f"{i}.npz"))
+    import json
+
+    (d / "index.json").write_text(json.dumps(dict(credit="test", takes=takes)))
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"net{k}.npz"
+        fit_armnet.main(["--set", str(d), "--out", str(out), "--steps", "3", "--batch", "4", "--width", "8"])
+        outs.append(np.load(out))
+    for name in outs[0].files:
+        if name.startswith("p"):
+            np.testing.assert_array_equal(outs[0][name], outs[1][name])
+    assert not np.array_equal(outs[0]["p00"], np.asarray(armnet.ArmNet(jax.random.PRNGKey(0), 8).convs[0].weight))
+
+
+def test_the_tracker_option_gives_every_observation_the_networks_keypoints():
+    from jaxmocap.observation import observation_from_class_map
+
+    labels, truth = _model_label_maps("raising_arms", [60])
+    detector = armnet.ArmKeypoints()
+    kp = detector(observation_from_class_map(labels[0]))
+    assert kp.shape == (6, 3) and np.all((kp[:, 2] > 0) & (kp[:, 2] <= 1))
+    # at twice the size the positions double (pixel centres kept)
+    big = np.repeat(np.repeat(labels[0], 2, 0), 2, 1)
+    kp2 = detector(observation_from_class_map(big))
+    np.testing.assert_allclose(kp2[:, :2], (kp[:, :2] + 0.5) * 2 - 0.5, atol=1e-3)
+    assert jm.TrackerConfig().arm_keypoints == ARM_KEYPOINTS_DEFAULT
+
+
+SHOULDER_PX = 4.0
+ARM_PX = 8.0
+ARM_KEYPOINTS_DEFAULT = True
+TRAINING_TAKES = 100
