@@ -91,18 +91,21 @@ def test_the_shipped_network_finds_the_arms_of_the_models_rendering():
     info = armnet.load_info()
     assert info["takes"] > TRAINING_TAKES and info["median_scale_px"] > 0
     net = armnet.load()
-    errors = []
+    errors, truths = [], []
     for g in ("raising_arms", "joy", "exclaiming", "asking"):
         labels, truth = _model_label_maps(g, range(0, 165, 15))
         pos, scale = armnet.predict_batch(net, labels)
         errors.append(np.linalg.norm(np.asarray(pos) - truth, axis=-1))
+        truths.append(truth)
         assert np.all(np.asarray(scale) > 0)
     err = np.concatenate(errors)  # (frames, 6) px at 160x120
+    truth = np.concatenate(truths)
     print("mean error per joint (px):", err.mean(0).round(2))
     assert err[:, [0, 3]].mean() < SHOULDER_PX
     assert err[:, [1, 2, 4, 5]].mean() < ARM_PX
     # a network that ignores its input would be wherever the arms usually are
-    mean_pose_error = np.linalg.norm(np.concatenate([truth]) - truth.mean(0), axis=-1)
+    mean_pose_error = np.linalg.norm(truth - truth.mean(0), axis=-1)
+    print("the mean pose's wrists (px):", mean_pose_error[:, [2, 5]].mean().round(2))
     assert err[:, [2, 5]].mean() < 0.5 * mean_pose_error[:, [2, 5]].mean()
 
 
