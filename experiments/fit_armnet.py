@@ -16,8 +16,7 @@ joint (px at 160x120) is written into the file's info. About 0.2 s per step on 2
 
 Evaluation: the front end started on each clip of ``--split`` as a tracker starts it and
 run on every frame; the network's positions against the true projections, px at the
-clips' own size (320x240), per joint, beside the registration's own (from
-``accuracy.py --save-tracks`` tracks under ``--tracks``, when given).
+clips' own size (320x240), per joint.
 """
 
 from __future__ import annotations
@@ -174,7 +173,7 @@ def clip_errors(net, seq, start_frontend) -> dict:
     """The network's error per joint (px at the clip's size) over the frames from the
     front end's start, on one clip."""
     from jaxmocap import armnet
-    from jaxmocap.keypoints import KEYPOINT_ROWS
+    from jaxmocap.keypoints import KEYPOINT_ROWS, scale_keypoints
     from jaxmocap.track import resize_to
 
     import jaxmocap as jm
@@ -185,13 +184,11 @@ def clip_errors(net, seq, start_frontend) -> dict:
     L = []
     for t in range(start, seq.n_frames):
         r = fe.process(resize_to(seq.frames[t], wc))
-        lab = np.asarray(r.labels, np.int32).copy()
-        lab[(lab == 0) & np.asarray(r.foreground)] = 4
-        L.append(lab)
+        L.append(armnet.input_labels(r.labels, r.foreground))
     pos, _ = armnet.predict_batch(net, np.stack(L))
-    ratio = seq.camera.width / wc.width
+    pos = scale_keypoints(np.asarray(pos), wc.size, seq.camera.size)  # at the clip's size
     true_px, _ = seq.camera.project_np(np.asarray(seq.joints)[start:, list(KEYPOINT_ROWS)])
-    err = np.linalg.norm(np.asarray(pos) * ratio + (ratio - 1) / 2 - true_px, axis=-1)
+    err = np.linalg.norm(pos - true_px, axis=-1)
     return dict(started=True, start=int(start), error_px=err.mean(0).tolist(), mean_px=float(err.mean()))
 
 

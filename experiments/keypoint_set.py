@@ -43,8 +43,6 @@ from make_devset import (DISTANCE_MM, FPS, HAIRS_BGR, MAX_DEVIATION, MAX_YAW_DEG
 from motion_data import CREDIT, Mirror  # noqa: E402
 
 WORKING_SIZE = (160, 120)
-#: the label written where the front end's silhouette has no class
-UNLABELLED = 4
 
 
 def take_settings(index: int, seed: int) -> dict:
@@ -86,6 +84,7 @@ def frontend_labels(seq) -> tuple[np.ndarray, np.ndarray, int] | None:
 
     import jaxmocap as jm
     from segmentation_devset import start_frontend
+    from jaxmocap.armnet import input_labels
     from jaxmocap.track import resize_to
 
     fe, start, wc = start_frontend(seq, jm.FrontendConfig(), WORKING_SIZE)
@@ -94,9 +93,7 @@ def frontend_labels(seq) -> tuple[np.ndarray, np.ndarray, int] | None:
     labels, truth = [], []
     for t in range(start, seq.n_frames):
         r = fe.process(resize_to(seq.frames[t], wc))
-        lab = np.asarray(r.labels, np.uint8).copy()
-        lab[(lab == 0) & np.asarray(r.foreground)] = UNLABELLED
-        labels.append(lab)
+        labels.append(input_labels(r.labels, r.foreground).astype(np.uint8))
         truth.append(cv2.resize(np.asarray(seq.class_maps[t], np.uint8), (wc.width, wc.height),
                                 interpolation=cv2.INTER_NEAREST))
     return np.stack(labels), np.stack(truth), start

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .keypoints import KEYPOINT_JOINTS
+from .keypoints import KEYPOINT_JOINTS, scale_keypoints
 
 #: the label map's size the network reads (width, height); other sizes are resized to it
 INPUT_SIZE = (160, 120)
@@ -40,6 +40,7 @@ INPUT_SIZE = (160, 120)
 HEATMAP_STRIDE = 4
 #: label values of the input: 1 head, 2 arms, 3 clothes, 4 silhouette without a class
 N_LABELS = 4
+UNLABELLED = 4
 N_JOINTS = len(KEYPOINT_JOINTS)
 DEFAULT_FILE = Path(__file__).parent / "data" / "armnet.npz"
 
@@ -157,7 +158,7 @@ def input_labels(labels, foreground) -> np.ndarray:
     import cv2
 
     lab = np.asarray(labels, np.uint8).copy()
-    lab[(lab == 0) & np.asarray(foreground, bool)] = 4
+    lab[(lab == 0) & np.asarray(foreground, bool)] = UNLABELLED
     if lab.shape[::-1] != INPUT_SIZE:
         lab = cv2.resize(lab, INPUT_SIZE, interpolation=cv2.INTER_NEAREST)
     return lab.astype(np.int32)
@@ -174,10 +175,8 @@ class ArmKeypoints:
 
     def __call__(self, observation) -> np.ndarray:
         """(K, 3) (x px, y px, confidence) at ``observation``'s resolution."""
-        lab = input_labels(observation.labels, observation.foreground)
-        pos, scale = predict(self.net, lab)
-        h, w = observation.shape
-        ratio = np.array([w / INPUT_SIZE[0], h / INPUT_SIZE[1]])
-        xy = (np.asarray(pos, np.float64) + 0.5) * ratio - 0.5
+        pos, scale = predict(self.net, input_labels(observation.labels, observation.foreground))
         conf = np.minimum(1.0, self.median_scale_px / np.asarray(scale, np.float64))
-        return np.concatenate([xy, conf[:, None]], axis=1).astype(np.float32)
+        kp = np.concatenate([np.asarray(pos, np.float64), conf[:, None]], axis=1)
+        h, w = observation.shape
+        return scale_keypoints(kp, INPUT_SIZE, (w, h))
