@@ -328,6 +328,7 @@ def test_trunk_model_only_lengthens_the_trunk():
     assert long.proportions.joint_offsets_mm().tolist() == model.proportions.joint_offsets_mm().tolist()
 
 
+@pytest.mark.slow
 def test_a_scene_scaled_about_the_camera_projects_the_same():
     # the population search's size prior: shape / s at translation / s renders exactly as
     # shape at translation (every point of the body scales with the shape's entries)

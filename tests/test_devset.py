@@ -85,6 +85,7 @@ def test_built_clips_hold_their_settings_and_ground_truth(built):
     assert [e["split"] for e in entries] == ["test", "validation", "test"]
 
 
+@pytest.mark.slow
 def test_every_clip_starts(built):
     """The default start on each clip (every background style, the skin-coloured room
     included): the face is found at the frames' own size and the first frame with it is

@@ -120,6 +120,7 @@ def test_hard_label_maps_agree_with_reference(setup):
     assert np.median(edge_agree) >= 0.95, edge_agree
 
 
+@pytest.mark.slow
 def test_both_splits_of_the_sleeve_agree_with_reference(monkeypatch):
     """The plane split (each upper arm its two sides) and the faces along the border as
     pieces of their own both agree with the reference, on the default mesh (the latter

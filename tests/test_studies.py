@@ -196,6 +196,7 @@ def test_job_names_and_params_are_checked():
         run_study([Job("a", "m:f"), Job("a", "m:f")], "/nonexistent")
 
 
+@pytest.mark.slow
 def test_the_study_runs_on_a_local_ray_cluster(toy):
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'jaxmocap[cluster]')")
     from jaxmocap.studies import run_study
