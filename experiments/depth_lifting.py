@@ -17,6 +17,14 @@ and ``.json``.  The lifting is applied to the tracks as written, after the offli
 smoothing; in the tracker it comes before it (the smoothing of lifted poses), so the
 tracker's figures are measured again with ``accuracy.py``.
 
+With ``--net FILE`` (an arm keypoint network, :mod:`jaxmocap.armnet`) the depths the
+network reads from each frame's segmentation are tried too (the front end re-run on the
+clip as a tracker starts it, its label maps at the saved frames), at each of
+``--network-weights`` ``V`` (:func:`network_settings`): ``W/N+net/V`` is the tracker's
+mixture (the lifting at ``W`` / ``N``, then the network's depths at ``V``), and the
+alternatives measured beside it. ``net/truth-depth-error`` is the network's mean depth
+error (arm lengths) against the truth.
+
 Also ``--true-2d``: the bound, what the lifting alone gives from perfect image positions
 and the true body: each clip's true elbows and wrists moved along their camera rays to
 the lifted depths (:func:`jaxmocap.lifting.lift_depths`, every number of neighbours, no
@@ -31,6 +39,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def parse_list(text: str, cast, what: str) -> list:
@@ -57,6 +67,72 @@ def lifted_joints(lifter, angles, translation, shape, weight: float, neighbours:
                                                                      jnp.asarray(translation, jnp.float32))
     return np.asarray(jax.vmap(lambda a, t: joints_cam_mm(a, t, shape, proportions))(lifted, jnp.asarray(
         translation, jnp.float32)), np.float64)
+
+
+def network_depths(net, seq, frame_index) -> tuple[np.ndarray, np.ndarray]:
+    """The network's depths (T, 4) and their Laplace scales (T, 4) (arm lengths) at the
+    frames ``frame_index`` of ``seq``, from the front end started as a tracker starts it."""
+    from segmentation_devset import start_frontend
+
+    import jaxmocap as jm
+    from jaxmocap import armnet
+    from jaxmocap.track import resize_to
+
+    fe, start, wc = start_frontend(seq, jm.FrontendConfig(), (160, 120))
+    if fe is None or start > frame_index[0]:
+        raise SystemExit(f"{seq.meta.get('name', 'clip')}: the front end starts at {start}, the track at "
+                         f"{frame_index[0]}")
+    labels = {}
+    for t in range(start, int(frame_index[-1]) + 1):
+        r = fe.process(resize_to(seq.frames[t], wc))
+        labels[t] = armnet.input_labels(r.labels, r.foreground)
+    out = armnet.predict_batch(net, np.stack([labels[int(t)] for t in frame_index]))
+    return np.asarray(out.depths, np.float64), np.asarray(out.depth_scales, np.float64)
+
+
+def joints_at_depths(angles, translation, shape, relative_depths, proportions):
+    """The joints (T, 9, 3) mm of a track's poses with the elbows and wrists moved to
+    ``relative_depths`` (T, 4) (:func:`jaxmocap.lifting.pose_with_depths`)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxmocap.body import joints_cam_mm
+    from jaxmocap.lifting import pose_with_depths
+
+    shape = jnp.asarray(shape, jnp.float32)
+    t = jnp.asarray(translation, jnp.float32)
+    posed = jax.jit(jax.vmap(lambda a, t, d: pose_with_depths(a, t, shape, proportions, d)))(
+        jnp.asarray(angles, jnp.float32), t, jnp.asarray(relative_depths, jnp.float32))
+    return np.asarray(jax.vmap(lambda a, t: joints_cam_mm(a, t, shape, proportions))(posed, t), np.float64)
+
+
+def network_settings(lifter, joints, net_depths, net_scales, weights, neighbours, network_weights) -> dict:
+    """The relative depths (T, 4) of the settings with the network's depths: ``net/V``
+    (in place of the lifted ones), ``net-emaA/V`` (smoothed causally first, an
+    exponential moving average), ``W/N+net/V`` (after the lifting, as the tracker mixes
+    them: :attr:`jaxmocap.lifting.DepthLiftingConfig.network_weight`) and
+    ``fused/W/N`` (the lifted and the network's averaged by their precisions)."""
+    from jaxmocap.lifting import lift_distribution, lift_features, lift_targets, typicality
+
+    own = np.asarray(lift_targets(np.asarray(joints, np.float32)), np.float64)
+    out = {f"net/{v:g}": (1 - v) * own + v * net_depths for v in network_weights}
+    for alpha in (0.5, 0.75):
+        ema = net_depths.copy()
+        for t in range(1, len(ema)):
+            ema[t] = alpha * ema[t - 1] + (1 - alpha) * net_depths[t]
+        out.update({f"net-ema{alpha:g}/{v:g}": (1 - v) * own + v * ema for v in network_weights})
+    net_var = 2.0 * net_scales ** 2  # a Laplace scale's variance
+    for n in neighbours:
+        d = lift_distribution(lifter, lift_features(np.asarray(joints, np.float32)), n)
+        tau = np.asarray(typicality(lifter, d.distance), np.float64)[:, None]
+        lifted = np.asarray(d.depths, np.float64)
+        for w in weights:
+            alone = (1 - w * tau) * own + w * tau * lifted
+            out.update({f"{w:g}/{n}+net/{v:g}": (1 - v) * alone + v * net_depths for v in network_weights})
+        prec_k = tau / np.maximum(np.asarray(d.spread, np.float64), 1e-3) ** 2
+        fused = (prec_k * lifted + net_depths / net_var) / (prec_k + 1.0 / net_var)
+        out.update({f"fused/{w:g}/{n}": (1 - w) * own + w * fused for w in weights})
+    return out
 
 
 def score(joints, truth, camera) -> dict:
@@ -87,20 +163,29 @@ def main(argv=None) -> int:
     ap.add_argument("--neighbours", default="30,100,170,300,1000",
                     help="numbers of neighbours to try (default 30,100,170,300,1000)")
     ap.add_argument("--true-2d", action="store_true", help="lift the true poses instead (the bound)")
+    ap.add_argument("--net", default=None, metavar="FILE", help="an arm keypoint network whose depths to try too")
+    ap.add_argument("--network-weights", default="0.5,0.75,0.9",
+                    help="with --net, the network's weights to try (default 0.5,0.75,0.9)")
     ap.add_argument("--out", default="results/depth_lifting", metavar="DIR")
     args = ap.parse_args(argv)
     weights = parse_list(args.weights, float, "--weights")
     neighbours = parse_list(args.neighbours, int, "--neighbours")
-    if not all(0 <= w <= 1 for w in weights) or not all(n >= 1 for n in neighbours):
-        raise SystemExit("--weights must lie in [0, 1] and --neighbours be positive")
+    network_weights = parse_list(args.network_weights, float, "--network-weights")
+    if not all(0 <= w <= 1 for w in weights + network_weights) or not all(n >= 1 for n in neighbours):
+        raise SystemExit("--weights and --network-weights must lie in [0, 1] and --neighbours be positive")
     files = sorted(Path(args.tracks).glob("*.npz"))
     if not files:
         raise SystemExit(f"--tracks: no saved tracks (*.npz) in {args.tracks}; run accuracy.py --save-tracks")
 
     import jaxmocap as jm
-    from jaxmocap.lifting import DepthLifter
+    from jaxmocap.lifting import DepthLifter, lift_targets
 
     lifter = DepthLifter.load_default()
+    net = None
+    if args.net:
+        from jaxmocap import armnet
+
+        net = armnet.load(args.net)
     proportions = jm.default_model().key[0]
     clips, settings = {}, [(w, n) for w in weights for n in neighbours]
     for f in files:
@@ -120,15 +205,25 @@ def main(argv=None) -> int:
             row = {"tracker": score(tr["joints"], truth, seq.camera)}
             for w, n in settings:
                 row[f"{w:g}/{n}"] = score(lifted_joints(lifter, a, t, shape, w, n, proportions), truth, seq.camera)
+            if net is not None:
+                nd, ns = network_depths(net, seq, idx)
+                row["net/truth-depth-error"] = dict(root_relative_mm=float("nan"), depth_mm=float(np.mean(np.abs(
+                    nd - np.asarray(lift_targets(np.asarray(truth, np.float32)))))), image_px=float("nan"),
+                    jitter_ratio=float("nan"))
+                for k, d in network_settings(lifter, tr["joints"], nd, ns, weights, neighbours,
+                                                 network_weights).items():
+                    row[k] = score(joints_at_depths(a, t, shape, d, proportions), truth, seq.camera)
         clips[f.stem] = row
-        best = min(row, key=lambda k: row[k]["root_relative_mm"])
+        best = min((k for k in row if np.isfinite(row[k]["root_relative_mm"])),
+                   key=lambda k: row[k]["root_relative_mm"])
         print(f"{f.stem}: tracker {row['tracker']['root_relative_mm']:.1f} mm, best {best} "
               f"{row[best]['root_relative_mm']:.1f} mm", flush=True)
 
     keys = list(clips[next(iter(clips))])
     mean = {k: {m: float(np.mean([c[k][m] for c in clips.values()])) for m in clips[next(iter(clips))][k]}
             for k in keys}
-    best = min(keys[1:], key=lambda k: mean[k]["root_relative_mm"])
+    best = min((k for k in keys[1:] if np.isfinite(mean[k]["root_relative_mm"])),
+               key=lambda k: mean[k]["root_relative_mm"])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "depth_lifting.json").write_text(json.dumps(dict(tracks=str(args.tracks), true_2d=args.true_2d,

@@ -33,28 +33,38 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 #: the left joint of each keypoint row's mirror image (KEYPOINT_JOINTS: l_* then r_*)
 MIRROR = (3, 4, 5, 0, 1, 2)
+#: the same for the depth rows (DEPTH_JOINTS: l_elbow, l_wrist, r_elbow, r_wrist)
+DEPTH_MIRROR = (2, 3, 0, 1)
 TRUE_LABELS_SHARE = 0.2
 
 
-def load_set(directories) -> tuple[list[str], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
-    """Every started take of the sets in ``directories``: (names, labels, true labels, keypoints)."""
-    names, labels, truth, kps = [], [], [], []
+def load_set(directories) -> tuple[list[str], list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Every started take of the sets in ``directories``: (names, labels, true labels,
+    keypoints, depths). ValueError where a take has no depths (a set written before them:
+    run keypoint_set.py on it again)."""
+    names, labels, truth, kps, depths = [], [], [], [], []
     for directory in directories:
         index = json.loads((Path(directory) / "index.json").read_text())
         for e in index["takes"]:
             if not e.get("started"):
                 continue
             with np.load(Path(directory) / e["file"]) as d:
+                if "depths" not in d.files:
+                    raise ValueError(f"{directory}/{e['file']} has no depths: run experiments/keypoint_set.py "
+                                     "on the set again (it adds them without rendering)")
                 names.append(e["source"])
                 labels.append(d["labels"])
                 truth.append(d["true_labels"])
                 kps.append(d["keypoints"])
-    return names, labels, truth, kps
+                depths.append(d["depths"])
+    return names, labels, truth, kps, depths
 
 
-def augment(rng, labels: np.ndarray, keypoints: np.ndarray, size=(160, 120)) -> tuple[np.ndarray, np.ndarray]:
-    """One label map and its keypoints (6, 2), mirrored half the time and moved by a
-    random similarity transform (nearest-neighbour)."""
+def augment(rng, labels: np.ndarray, keypoints: np.ndarray, depths: np.ndarray,
+            size=(160, 120)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One label map, its keypoints (6, 2) and depths (4,), mirrored half the time and
+    moved by a random similarity transform (nearest-neighbour; the depths, in arm
+    lengths, do not change with it)."""
     import cv2
 
     w, h = size
@@ -63,54 +73,69 @@ def augment(rng, labels: np.ndarray, keypoints: np.ndarray, size=(160, 120)) -> 
         labels = labels[:, ::-1]
         kp = kp[list(MIRROR)]
         kp[:, 0] = (w - 1) - kp[:, 0]
+        depths = depths[list(DEPTH_MIRROR)]
     angle = rng.uniform(-10, 10)
     scale = rng.uniform(0.85, 1.15)
     m = cv2.getRotationMatrix2D((w / 2, h / 2), angle, scale)
     m[:, 2] += rng.uniform(-12, 12, 2)
     out = cv2.warpAffine(np.ascontiguousarray(labels), m, (w, h), flags=cv2.INTER_NEAREST, borderValue=0)
     kp = kp @ m[:, :2].T + m[:, 2]
-    return out, kp.astype(np.float32)
+    return out, kp.astype(np.float32), np.asarray(depths, np.float32)
 
 
-def batches(rng, labels, truth, kps, batch: int):
-    """Endless augmented batches (labels (B, 120, 160) int32, keypoints (B, 6, 2), weights (B, 6))."""
+def batches(rng, labels, truth, kps, depths, batch: int):
+    """Endless augmented batches (labels (B, 120, 160) int32, keypoints (B, 6, 2), weights
+    (B, 6), depths (B, 4))."""
     sizes = np.array([len(x) for x in labels])
     p = sizes / sizes.sum()
     while True:
-        L, K = [], []
+        L, K, D = [], [], []
         for _ in range(batch):
             i = rng.choice(len(labels), p=p)
             t = rng.integers(sizes[i])
             src = truth[i][t] if rng.uniform() < TRUE_LABELS_SHARE else labels[i][t]
-            a, k = augment(rng, src, kps[i][t])
+            a, k, d = augment(rng, src, kps[i][t], depths[i][t])
             L.append(a)
             K.append(k)
+            D.append(d)
         K = np.stack(K)
         inside = (K[..., 0] > -8) & (K[..., 0] < 168) & (K[..., 1] > -8) & (K[..., 1] < 128)
-        yield np.stack(L).astype(np.int32), K, inside.astype(np.float32)
+        yield np.stack(L).astype(np.int32), K, inside.astype(np.float32), np.stack(D)
 
 
-def loss_fn(net, labels, keypoints, weights):
+def loss_fn(net, labels, keypoints, weights, depths):
+    """The negative log-likelihood of the positions (2-D Laplace, px) and of the depths
+    (1-D Laplace, arm lengths) under the network's scales; a depth counts where its
+    joint is inside the image."""
     import jax
     import jax.numpy as jnp
 
-    pos, scale = jax.vmap(net)(labels)
-    err = jnp.sqrt(jnp.sum((pos - keypoints) ** 2, axis=-1) + 1e-6)
-    nll = err / scale + 2.0 * jnp.log(scale)
-    return jnp.sum(nll * weights) / jnp.maximum(jnp.sum(weights), 1.0)
+    from jaxmocap.armnet import DEPTH_ROWS
+
+    out = jax.vmap(net)(labels)
+    err = jnp.sqrt(jnp.sum((out.positions - keypoints) ** 2, axis=-1) + 1e-6)
+    nll = err / out.scales + 2.0 * jnp.log(out.scales)
+    pos_loss = jnp.sum(nll * weights) / jnp.maximum(jnp.sum(weights), 1.0)
+    dw = weights[:, jnp.array(DEPTH_ROWS)]
+    dnll = jnp.abs(out.depths - depths) / out.depth_scales + jnp.log(out.depth_scales)
+    return pos_loss + jnp.sum(dnll * dw) / jnp.maximum(jnp.sum(dw), 1.0)
 
 
-def held_out_errors(net, labels, kps) -> tuple[np.ndarray, float]:
-    """Mean error per joint (px at 160x120) on the held-out frames, and the median scale."""
+def held_out_errors(net, labels, kps, depths) -> tuple[np.ndarray, float, np.ndarray, float]:
+    """On the held-out frames: the mean error per joint (px at 160x120), the median
+    scale, the mean depth error per depth joint (arm lengths) and the median depth scale."""
     from jaxmocap import armnet
 
-    errs, scales = [], []
-    for L, K in zip(labels, kps):
+    errs, scales, derrs, dscales = [], [], [], []
+    for L, K, D in zip(labels, kps, depths):
         for s in range(0, len(L), 64):
-            pos, sc = armnet.predict_batch(net, np.asarray(L[s:s + 64], np.int32))
-            errs.append(np.linalg.norm(np.asarray(pos) - K[s:s + 64], axis=-1))
-            scales.append(np.asarray(sc))
-    return np.concatenate(errs).mean(0), float(np.median(np.concatenate(scales)))
+            out = armnet.predict_batch(net, np.asarray(L[s:s + 64], np.int32))
+            errs.append(np.linalg.norm(np.asarray(out.positions) - K[s:s + 64], axis=-1))
+            scales.append(np.asarray(out.scales))
+            derrs.append(np.abs(np.asarray(out.depths) - D[s:s + 64]))
+            dscales.append(np.asarray(out.depth_scales))
+    return (np.concatenate(errs).mean(0), float(np.median(np.concatenate(scales))),
+            np.concatenate(derrs).mean(0), float(np.median(np.concatenate(dscales))))
 
 
 def train(args) -> int:
@@ -120,8 +145,9 @@ def train(args) -> int:
 
     from jaxmocap import armnet
     from jaxmocap.keypoints import KEYPOINT_JOINTS
+    from jaxmocap.lifting import DEPTH_JOINTS
 
-    names, labels, truth, kps = load_set(args.set)
+    names, labels, truth, kps, depths = load_set(args.set)
     rng = np.random.default_rng(args.seed)
     sources = sorted(set(names))  # a take's windows stay together
     held_sources = {sources[i] for i in rng.permutation(len(sources))[:max(1, len(sources) // 10)]}
@@ -136,29 +162,33 @@ def train(args) -> int:
     state = opt.init(eqx.filter(net, eqx.is_array))
 
     @eqx.filter_jit
-    def step(net, state, L, K, W):
-        loss, grads = eqx.filter_value_and_grad(loss_fn)(net, L, K, W)
+    def step(net, state, L, K, W, D):
+        loss, grads = eqx.filter_value_and_grad(loss_fn)(net, L, K, W, D)
         updates, state = opt.update(grads, state, eqx.filter(net, eqx.is_array))
         return eqx.apply_updates(net, updates), state, loss
 
-    gen = batches(rng, [labels[i] for i in kept], [truth[i] for i in kept], [kps[i] for i in kept], args.batch)
+    gen = batches(rng, [labels[i] for i in kept], [truth[i] for i in kept], [kps[i] for i in kept],
+                  [depths[i] for i in kept], args.batch)
+    held_set = ([labels[i] for i in held], [kps[i] for i in held], [depths[i] for i in held])
     t0 = time.perf_counter()
     running = []
     for it in range(args.steps):
-        L, K, W = next(gen)
-        net, state, loss = step(net, state, L, K, W)
+        L, K, W, D = next(gen)
+        net, state, loss = step(net, state, L, K, W, D)
         running.append(float(loss))
         if (it + 1) % 250 == 0:
-            e, _ = held_out_errors(net, [labels[i] for i in held], [kps[i] for i in held])
-            print(f"step {it + 1}: loss {np.mean(running):.3f}, held-out {e.mean():.2f} px "
-                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            e, _, de, _ = held_out_errors(net, *held_set)
+            print(f"step {it + 1}: loss {np.mean(running):.3f}, held-out {e.mean():.2f} px, depth {de.mean():.3f} "
+                  f"arm lengths ({time.perf_counter() - t0:.0f} s)", flush=True)
             running = []
-    errors, median_scale = held_out_errors(net, [labels[i] for i in held], [kps[i] for i in held])
+    errors, median_scale, depth_errors, median_depth_scale = held_out_errors(net, *held_set)
     info = dict(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, width=args.width,
                 takes=len(sources) - n_held, windows=len(kept), held_out_takes=int(n_held),
                 frames=int(sum(len(labels[i]) for i in kept)),
                 held_out_error_px={j: round(float(v), 2) for j, v in zip(KEYPOINT_JOINTS, errors)},
                 median_scale_px=round(median_scale, 3), input_size=list(armnet.INPUT_SIZE),
+                held_out_depth_error={j: round(float(v), 4) for j, v in zip(DEPTH_JOINTS, depth_errors)},
+                median_depth_scale=round(median_depth_scale, 4),
                 seconds=round(time.perf_counter() - t0, 1),
                 credit=json.loads((Path(args.set[0]) / "index.json").read_text())["credit"],
                 sources=sources, left_out=sorted({t for d in args.set
@@ -185,7 +215,7 @@ def clip_errors(net, seq, start_frontend) -> dict:
     for t in range(start, seq.n_frames):
         r = fe.process(resize_to(seq.frames[t], wc))
         L.append(armnet.input_labels(r.labels, r.foreground))
-    pos, _ = armnet.predict_batch(net, np.stack(L))
+    pos = armnet.predict_batch(net, np.stack(L)).positions
     pos = scale_keypoints(np.asarray(pos), wc.size, seq.camera.size)  # at the clip's size
     true_px, _ = seq.camera.project_np(np.asarray(seq.joints)[start:, list(KEYPOINT_ROWS)])
     err = np.linalg.norm(pos - true_px, axis=-1)

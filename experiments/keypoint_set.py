@@ -18,10 +18,13 @@ avatar (:mod:`jaxmocap.synth`). The front end is started on it as a tracker star
 
 Writes ``OUT/NAME.npz`` per take: ``labels`` (T, 120, 160) uint8 (the front end's
 classes, 4 where it is silhouette but unlabelled), ``keypoints`` (T, 6, 2) float32 px
-at 160x120 in :data:`jaxmocap.keypoints.KEYPOINT_JOINTS` order, ``true_labels`` (the
-true class maps at 160x120); ``OUT/index.json`` lists the takes and the development
+at 160x120 in :data:`jaxmocap.keypoints.KEYPOINT_JOINTS` order, ``depths`` (T, 4)
+float32 (the elbows' and wrists' depths relative to the shoulders, in arm lengths, as
+:func:`jaxmocap.lifting.lift_targets` gives them), ``true_labels`` (the true class maps
+at 160x120); ``OUT/index.json`` lists the takes and the development
 set's takes left out. A rerun keeps the takes
-written. About 1 s per frame on one core.
+written (and gives those written before the depths were their depths, without rendering
+them again). About 1 s per frame on one core.
 """
 
 from __future__ import annotations
@@ -99,15 +102,13 @@ def frontend_labels(seq) -> tuple[np.ndarray, np.ndarray, int] | None:
     return np.stack(labels), np.stack(truth), start
 
 
-def build_take(mirror_path: str, name: str, index: int, seed: int, frames: int, out: str) -> dict:
-    """Render one take's window, run the front end on it and write its arrays."""
-    from jaxmocap.camera import working_camera
+def stage_take(mirror_path: str, name: str, index: int, seed: int, frames: int):
+    """Take ``name``'s window and staging: (settings, first frame at 25 fps, angles (T, 20),
+    translation (T, 3) camera mm, the avatar)."""
     from jaxmocap.io.bvh_read import read_bvh
-    from jaxmocap.keypoints import KEYPOINT_ROWS
     from jaxmocap.retarget import RetargetConfig, resample_motion, retarget
-    from jaxmocap.synth import AvatarSubject, RenderSettings, motion_sequence
+    from jaxmocap.synth import AvatarSubject
 
-    t0 = time.perf_counter()
     s = take_settings(index, seed)
     motion = read_bvh(Mirror(mirror_path).read_text(name))
     r = retarget(motion, RetargetConfig(camera_distance_mm=s["distance_mm"], camera_yaw_deg=s["yaw_deg"]))
@@ -116,6 +117,27 @@ def build_take(mirror_path: str, name: str, index: int, seed: int, frames: int, 
     angles, translation = angles[first:first + frames], translation[first:first + frames]
     subject = AvatarSubject.random(s["subject_seed"], max_deviation=MAX_DEVIATION, shirt_bgr=s["shirt_bgr"],
                                    skin_bgr=s["skin_bgr"], hair_bgr=s["hair_bgr"])
+    return s, first, angles, translation, subject
+
+
+def true_targets(joints_cam_mm: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
+    """The network's targets of joint centres (T, 9, 3) camera mm: the keypoints (T, 6, 2)
+    px at :data:`WORKING_SIZE` and the elbows' and wrists' depths relative to the
+    shoulders (T, 4), in arm lengths (:func:`jaxmocap.lifting.lift_targets`)."""
+    from jaxmocap.camera import working_camera
+    from jaxmocap.keypoints import KEYPOINT_ROWS
+    from jaxmocap.lifting import lift_targets
+
+    px, _ = working_camera(camera, WORKING_SIZE).project_np(np.asarray(joints_cam_mm)[:, list(KEYPOINT_ROWS)])
+    return px.astype(np.float32), np.asarray(lift_targets(np.asarray(joints_cam_mm, np.float32)), np.float32)
+
+
+def build_take(mirror_path: str, name: str, index: int, seed: int, frames: int, out: str) -> dict:
+    """Render one take's window, run the front end on it and write its arrays."""
+    from jaxmocap.synth import RenderSettings, motion_sequence
+
+    t0 = time.perf_counter()
+    s, first, angles, translation, subject = stage_take(mirror_path, name, index, seed, frames)
     seq = motion_sequence(angles, translation, fps=FPS, width=SIZE[0], height=SIZE[1], subject=subject,
                           background=s["background"], seed=s["scene_seed"], n_background=25,
                           settings=RenderSettings(noise_sigma=s["noise_sigma"]), name=Path(name).stem)
@@ -126,13 +148,37 @@ def build_take(mirror_path: str, name: str, index: int, seed: int, frames: int, 
         entry.update(started=False, seconds=round(time.perf_counter() - t0, 1))
         return entry
     labels, truth, start = got
-    wc = working_camera(seq.camera, WORKING_SIZE)
-    px, _ = wc.project_np(np.asarray(seq.joints)[start:, list(KEYPOINT_ROWS)])
+    px, depths = true_targets(np.asarray(seq.joints)[start:], seq.camera)
     stem = f"{index:03d}_{Path(name).stem}"
-    np.savez_compressed(Path(out) / f"{stem}.npz", labels=labels, true_labels=truth,
-                        keypoints=px.astype(np.float32))
+    np.savez_compressed(Path(out) / f"{stem}.npz", labels=labels, true_labels=truth, keypoints=px, depths=depths)
     entry.update(started=True, file=f"{stem}.npz", start_frame=int(start), seconds=round(time.perf_counter() - t0, 1))
     return entry
+
+
+def add_depths(mirror_path: str, out: str, entry: dict, seed: int, frames: int) -> bool:
+    """Give a take written before the depths were (no ``depths`` array) its depths, from
+    its staging re-made without rendering; the staging is checked against the file's
+    keypoints (ValueError where they differ). True where the file was changed."""
+    from jaxmocap.synth import Camera, HFOV_DEG, _kinematics_batch, validate_angles
+
+    path = Path(out) / entry["file"]
+    with np.load(path) as d:
+        arrays = {k: d[k] for k in d.files}
+    if "depths" in arrays:
+        return False
+    s, first, angles, translation, subject = stage_take(mirror_path, entry["source"], entry["index"], seed, frames)
+    if first != entry["first_frame_25fps"]:
+        raise ValueError(f"{entry['file']}: its window starts at {entry['first_frame_25fps']}, the staging's "
+                         f"at {first}")
+    angles = validate_angles(angles, entry["source"])
+    joints = np.asarray(_kinematics_batch(np.asarray(angles, np.float32), np.asarray(translation, np.float32),
+                                          subject.proportions_mm()).joints_cam_mm, np.float64)
+    px, depths = true_targets(joints[entry["start_frame"]:], Camera.from_fov(SIZE[0], SIZE[1], HFOV_DEG))
+    if px.shape != arrays["keypoints"].shape or np.abs(px - arrays["keypoints"]).max() > 1e-3:
+        raise ValueError(f"{entry['file']}: the re-made staging's keypoints differ from the file's; "
+                         "build the set again")
+    np.savez_compressed(path, **arrays, depths=depths)
+    return True
 
 
 def main(argv=None) -> int:
@@ -176,6 +222,10 @@ def main(argv=None) -> int:
                   f"{e['seconds']:.0f} s", flush=True)
             write_index()
     write_index()
+    added = sum(add_depths(str(mirror.path), str(out), e, args.seed, args.frames)
+                for e in entries.values() if e.get("started"))
+    if added:
+        print(f"gave {added} takes written before the depths their depths", flush=True)
     n = sum(e.get("started", False) for e in entries.values())
     print(f"wrote {index_path}: {n} of {len(entries)} takes started")
     return 0

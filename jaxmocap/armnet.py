@@ -13,7 +13,12 @@ them through the keypoint term of :mod:`jaxmocap.keypoints`, as a detector's.
 The network: six 3x3 convolutions (strides 2, 2, 1, 2; then two dilated) over the label
 map at 160x120 with two coordinate channels, one skip connection back to 40x30, a
 heatmap per joint whose soft-argmax is the position (integral regression) and a Laplace
-scale per joint from the pooled features. It is trained by
+scale per joint from the pooled features. The elbows and wrists also get a depth
+relative to the shoulders (in arm lengths, :func:`jaxmocap.lifting.lift_targets`): a map
+per joint read out under its heatmap (the heatmap held fixed for the depth's gradient),
+with a Laplace scale; the silhouette's overlaps (an arm across the clothes is before
+the body) and foreshortening are what it can read, and the depth lifting mixes it in
+(:attr:`jaxmocap.lifting.DepthLiftingConfig.network_weight`). It is trained by
 ``experiments/fit_armnet.py`` on rendered real motion (the allowed contents of the
 motion dataset, none of the development set's takes) and shipped as
 ``jaxmocap/data/armnet.npz``; :func:`load` reads it. Written here, not taken from a
@@ -26,6 +31,7 @@ from __future__ import annotations
 import json
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -33,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .keypoints import KEYPOINT_JOINTS, scale_keypoints
+from .lifting import DEPTH_JOINTS
 
 #: the label map's size the network reads (width, height); other sizes are resized to it
 INPUT_SIZE = (160, 120)
@@ -42,20 +49,38 @@ HEATMAP_STRIDE = 4
 N_LABELS = 4
 UNLABELLED = 4
 N_JOINTS = len(KEYPOINT_JOINTS)
+#: the keypoint row whose heatmap reads out each depth of :data:`DEPTH_JOINTS`
+DEPTH_ROWS = tuple(KEYPOINT_JOINTS.index(j) for j in DEPTH_JOINTS)
 DEFAULT_FILE = Path(__file__).parent / "data" / "armnet.npz"
 
 
+class ArmOutput(NamedTuple):
+    """What the network says about one label map: ``positions`` (K, 2) px at
+    :data:`INPUT_SIZE` and their Laplace ``scales`` (K,) px, for
+    :data:`jaxmocap.keypoints.KEYPOINT_JOINTS`; ``depths`` (4,) the elbows' and wrists'
+    depths relative to the shoulders' midpoint in arm lengths (as
+    :func:`jaxmocap.lifting.lift_targets` gives them, :data:`DEPTH_JOINTS` order) and
+    their Laplace ``depth_scales`` (4,)."""
+
+    positions: jnp.ndarray
+    scales: jnp.ndarray
+    depths: jnp.ndarray
+    depth_scales: jnp.ndarray
+
+
 class ArmNet(eqx.Module):
-    """Label map (H, W) int in {0..4} at :data:`INPUT_SIZE` -> (positions (K, 2) px at
-    that size, Laplace scales (K,) px)."""
+    """Label map (H, W) int in {0..4} at :data:`INPUT_SIZE` -> :class:`ArmOutput`."""
 
     convs: tuple
     up: eqx.nn.Conv2d
     head: eqx.nn.Conv2d
     scale: eqx.nn.Linear
+    depth: eqx.nn.Conv2d
+    depth_scale: eqx.nn.Linear
 
     def __init__(self, key, width: int = 32):
         k = jax.random.split(key, 9)
+        kd = jax.random.split(jax.random.fold_in(key, 1), 2)  # the depth head's (the others' keys as before it)
         w = width
         c = eqx.nn.Conv2d
         self.convs = (
@@ -69,6 +94,8 @@ class ArmNet(eqx.Module):
         self.up = c(3 * w, w, 3, padding=1, key=k[6])
         self.head = c(w, N_JOINTS, 1, key=k[7])
         self.scale = eqx.nn.Linear(2 * w, N_JOINTS, key=k[8])
+        self.depth = c(w, len(DEPTH_JOINTS), 1, key=kd[0])
+        self.depth_scale = eqx.nn.Linear(2 * w, len(DEPTH_JOINTS), key=kd[1])
 
     def __call__(self, labels):
         x = encode(labels)
@@ -82,9 +109,15 @@ class ArmNet(eqx.Module):
         x = jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)[:, :skip.shape[1], :skip.shape[2]]
         x = jax.nn.relu(self.up(jnp.concatenate([x, skip], axis=0)))
         logits = self.head(x)  # (K, 30, 40)
-        positions = soft_argmax(logits) * HEATMAP_STRIDE + (HEATMAP_STRIDE - 1) / 2
+        k, h, w = logits.shape
+        p = jax.nn.softmax(logits.reshape(k, -1), axis=-1).reshape(k, h, w)
+        positions = _expectation(p) * HEATMAP_STRIDE + (HEATMAP_STRIDE - 1) / 2
         scales = jax.nn.softplus(self.scale(pooled)) + 0.5
-        return positions, scales
+        # each depth is its own map read out where its joint's heatmap puts the joint (the
+        # heatmap held fixed for the depth's gradient: the depths do not move the positions)
+        depths = jnp.sum(self.depth(x) * jax.lax.stop_gradient(p[jnp.array(DEPTH_ROWS)]), axis=(1, 2))
+        depth_scales = jax.nn.softplus(self.depth_scale(pooled)) + 0.01
+        return ArmOutput(positions, scales, depths, depth_scales)
 
 
 def encode(labels) -> jnp.ndarray:
@@ -100,7 +133,12 @@ def encode(labels) -> jnp.ndarray:
 def soft_argmax(logits) -> jnp.ndarray:
     """(K, h, w) logits -> (K, 2) expected (x, y) in cells."""
     k, h, w = logits.shape
-    p = jax.nn.softmax(logits.reshape(k, -1), axis=-1).reshape(k, h, w)
+    return _expectation(jax.nn.softmax(logits.reshape(k, -1), axis=-1).reshape(k, h, w))
+
+
+def _expectation(p) -> jnp.ndarray:
+    """(K, h, w) probabilities -> (K, 2) expected (x, y) in cells."""
+    k, h, w = p.shape
     x = jnp.sum(p.sum(1) * jnp.arange(w), axis=-1)
     y = jnp.sum(p.sum(2) * jnp.arange(h), axis=-1)
     return jnp.stack([x, y], axis=-1)
@@ -140,14 +178,14 @@ def load(path=DEFAULT_FILE) -> ArmNet:
 
 
 @eqx.filter_jit
-def predict(net: ArmNet, labels) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """One label map (120, 160) -> positions (K, 2) px and scales (K,) px at that size."""
+def predict(net: ArmNet, labels) -> ArmOutput:
+    """One label map (120, 160) -> :class:`ArmOutput` (positions and scales px at that size)."""
     return net(labels)
 
 
 @eqx.filter_jit
-def predict_batch(net: ArmNet, labels) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Label maps (N, 120, 160) -> positions (N, K, 2), scales (N, K)."""
+def predict_batch(net: ArmNet, labels) -> ArmOutput:
+    """Label maps (N, 120, 160) -> :class:`ArmOutput` with a leading axis N."""
     return jax.vmap(net)(labels)
 
 
@@ -164,6 +202,16 @@ def input_labels(labels, foreground) -> np.ndarray:
     return lab.astype(np.int32)
 
 
+class ArmReading(NamedTuple):
+    """:class:`ArmKeypoints`' reading of one observation: ``keypoints`` (K, 3) (x px, y
+    px, confidence) at the observation's resolution; ``depths`` (4,) and
+    ``depth_scales`` (4,) as :class:`ArmOutput` gives them (arm lengths)."""
+
+    keypoints: np.ndarray
+    depths: np.ndarray
+    depth_scales: np.ndarray
+
+
 class ArmKeypoints:
     """The shipped (or a given) network as a keypoint detector on observations: each
     joint's confidence is ``min(1, m / scale)``, with ``m`` the median scale of the
@@ -173,10 +221,15 @@ class ArmKeypoints:
         self.net = load(path)
         self.median_scale_px = float(load_info(path)["median_scale_px"])
 
+    def read(self, observation) -> ArmReading:
+        """The network's keypoints and depths of ``observation`` (:class:`ArmReading`)."""
+        out = predict(self.net, input_labels(observation.labels, observation.foreground))
+        conf = np.minimum(1.0, self.median_scale_px / np.asarray(out.scales, np.float64))
+        kp = np.concatenate([np.asarray(out.positions, np.float64), conf[:, None]], axis=1)
+        h, w = observation.shape
+        return ArmReading(scale_keypoints(kp, INPUT_SIZE, (w, h)), np.asarray(out.depths, np.float64),
+                          np.asarray(out.depth_scales, np.float64))
+
     def __call__(self, observation) -> np.ndarray:
         """(K, 3) (x px, y px, confidence) at ``observation``'s resolution."""
-        pos, scale = predict(self.net, input_labels(observation.labels, observation.foreground))
-        conf = np.minimum(1.0, self.median_scale_px / np.asarray(scale, np.float64))
-        kp = np.concatenate([np.asarray(pos, np.float64), conf[:, None]], axis=1)
-        h, w = observation.shape
-        return scale_keypoints(kp, INPUT_SIZE, (w, h))
+        return self.read(observation).keypoints

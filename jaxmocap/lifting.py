@@ -117,6 +117,15 @@ class DepthLiftingConfig:
     best of weights 0.25-1 and 30-1000 neighbours without the gate; 155.7 with it;
     tracked with it, 155.3; experiments/README.md, "Depth lifted from the image").
 
+    ``network_weight``: where the arm keypoint network runs
+    (:attr:`jaxmocap.TrackerConfig.arm_keypoints`), the share of its depths (read from
+    the frame's segmentation, :class:`jaxmocap.armnet.ArmOutput`) in each reported depth,
+    mixed after the lifting: ``(1 - network_weight)`` the lifted depth ``+
+    network_weight`` the network's.  Chosen on the same validation clips, first 60 frames,
+    tracked with the network: 129.0 mm without its depths, 121.8 / 119.5 / 118.9 mm at
+    0.5 / 0.75 / 0.9 (jitter 1.08 / 1.19 / 1.27 times the truth's; 0.75 for the jitter,
+    0.6 mm from the least; experiments/README.md, "Depths from the segmentation").
+
     ``spread_scale`` and ``sd_floor_mm``: the reported depth uncertainty of each elbow
     and wrist (:meth:`depth_sd_mm`, ``Track.depth_sd_mm``) from the spread of the
     neighbours' depths; fitted by maximum likelihood (zero-mean Gaussian errors) to the
@@ -128,9 +137,11 @@ class DepthLiftingConfig:
     neighbours: int = 170
     spread_scale: float = 1.22
     sd_floor_mm: float = 77.0
+    network_weight: float = 0.75
 
     def __post_init__(self):
         check_lifting_weight(self.weight)
+        check_lifting_weight(self.network_weight, "DepthLiftingConfig.network_weight")
         n = self.neighbours
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"DepthLiftingConfig.neighbours must be a positive integer, got {n!r}")
@@ -300,16 +311,31 @@ def lift_depths_reference(features_train, depths_train, features, neighbours: in
 
 # --- the pose ---------------------------------------------------------------------------
 
-def _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours):
+def pose_with_depths(angles, translation, shape, proportions: Proportions, relative_depths):
+    """The pose (angles (20,) rad) whose elbows and wrists lie on their camera rays at the
+    depths ``relative_depths`` (4,) (arm lengths relative to the shoulders, as
+    :func:`lift_targets` gives them), the arms refitted (:func:`jaxmocap.jumps.fit_arm`:
+    bone lengths kept, Table 2-1 respected); the translation, the trunk and the head are
+    unchanged.  Pure JAX."""
     angles = jnp.asarray(angles, jnp.float32)
     translation = jnp.asarray(translation, jnp.float32)
     shape = jnp.asarray(shape, jnp.float32)
     joints = forward_kinematics(angles, translation, shape, proportions).joints_cam_mm
+    targets = with_depths(joints, relative_depths)[_DEPTH_IDX]
+    out = fit_arm(angles, translation, shape, proportions, 0, targets[0], targets[1])
+    return fit_arm(out, translation, shape, proportions, 1, targets[2], targets[3])
+
+
+def _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours, observed_depths=None,
+                 observed_weight=0.0):
+    joints = forward_kinematics(jnp.asarray(angles, jnp.float32), jnp.asarray(translation, jnp.float32),
+                                jnp.asarray(shape, jnp.float32), proportions).joints_cam_mm
     lifted = lift_distribution(lifter, lift_features(joints), neighbours)
     w = weight * typicality(lifter, lifted.distance)
-    targets = with_depths(joints, (1.0 - w) * lift_targets(joints) + w * lifted.depths)[_DEPTH_IDX]  # on their rays
-    out = fit_arm(angles, translation, shape, proportions, 0, targets[0], targets[1])
-    out = fit_arm(out, translation, shape, proportions, 1, targets[2], targets[3])
+    depths = (1.0 - w) * lift_targets(joints) + w * lifted.depths
+    if observed_depths is not None:  # a static choice: without them the program is the one without the term
+        depths = (1.0 - observed_weight) * depths + observed_weight * jnp.asarray(observed_depths, jnp.float32)
+    out = pose_with_depths(angles, translation, shape, proportions, depths)
     return out, lifted.spread * arm_length_mm(joints)
 
 
@@ -326,12 +352,18 @@ def lift_pose(lifter: DepthLifter, angles, translation, shape, weight, *, propor
 
 @functools.partial(jax.jit, static_argnames=("proportions", "neighbours"))
 def lift_pose_and_spread(lifter: DepthLifter, angles, translation, shape, weight, *, proportions: Proportions,
-                         neighbours: int):
+                         neighbours: int, observed_depths=None, observed_weight=0.0):
     """:func:`lift_pose`, and the spread of the neighbours' depths (4,) mm (the elbows and
     wrists, :data:`DEPTH_JOINTS`; :attr:`LiftedDepths.spread` in the estimate's arm
     lengths) at the estimate's image: the raw material of the depth uncertainty the
-    tracker reports (:meth:`DepthLiftingConfig.depth_sd_mm`)."""
-    return _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours)
+    tracker reports (:meth:`DepthLiftingConfig.depth_sd_mm`).
+
+    ``observed_depths`` (4,): relative depths read from the frame itself (the arm
+    keypoint network's, :class:`jaxmocap.armnet.ArmOutput`), mixed in at
+    ``observed_weight`` ``v`` after the lifting: each depth becomes ``(1 - v)`` the
+    lifted estimate's (:func:`lift_pose`'s mixture) ``+ v`` the observed one."""
+    return _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours, observed_depths,
+                        observed_weight)
 
 
 # --- files ------------------------------------------------------------------------------

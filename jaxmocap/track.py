@@ -309,6 +309,7 @@ class Session:
         self._keypointed = False  # keypoints were given with a frame
         self._lifter = None if self.config.depth_lifting is None else DepthLifter.load_default()
         self._arm_keypoints = None
+        self._arm_depths = None  # the network's relative depths of the frame being tracked
         if self.config.arm_keypoints:
             from .armnet import ArmKeypoints
 
@@ -410,8 +411,12 @@ class Session:
         return self._step(observation, time.perf_counter())
 
     def _step(self, observation, t0: float) -> FrameEstimate | None:
-        if self._arm_keypoints is not None and observation.keypoints is None:
-            observation = observation.with_keypoints(self._arm_keypoints(observation))
+        self._arm_depths = None
+        if self._arm_keypoints is not None:
+            reading = self._arm_keypoints.read(observation)
+            self._arm_depths = reading.depths
+            if observation.keypoints is None:
+                observation = observation.with_keypoints(reading.keypoints)
         if self.state is None:
             from .calibrate import CalibrationError
 
@@ -441,10 +446,12 @@ class Session:
         """The estimate with ``config.depth_lifting`` applied (the residuals and the
         filter's joint covariance stay the tracker's)."""
         c = self.config.depth_lifting
-        if c is None or not c.weight:
+        if c is None or not (c.weight or (c.network_weight and self._arm_depths is not None)):
             return est
+        observed = None if self._arm_depths is None or not c.network_weight else self._arm_depths
         a, spread_mm = lift_pose_and_spread(self._lifter, est.angles, est.translation, self.state.shape, c.weight,
-                                            proportions=self.model.key[0], neighbours=c.neighbours)
+                                            proportions=self.model.key[0], neighbours=c.neighbours,
+                                            observed_depths=observed, observed_weight=c.network_weight)
         out = frame_estimate(self.model.key, a, est.translation, self.state.shape, est.region_residual,
                              est.edge_residual)
         sd = np.full(len(JOINT_NAMES), np.nan)

@@ -1,6 +1,6 @@
 """The arm keypoint network (jaxmocap.armnet): its pieces against direct computations,
-the file round trip and its errors, the shipped network on label maps of the model's
-own rendering (poses it was not trained on), its fit's reproducibility under a seed,
+the file round trip and its errors, the shipped network's positions and depths on label
+maps of the model's own rendering (poses it was not trained on), its fit's reproducibility under a seed,
 and the tracker's option."""
 
 import sys
@@ -49,6 +49,59 @@ def test_input_labels_marks_the_unlabelled_silhouette_and_resizes():
     assert (x == 3).sum() == 200 and (x == 4).sum() == 200 and set(np.unique(x)) == {0, 3, 4}
 
 
+def test_each_depth_is_its_map_read_out_under_its_joints_heatmap():
+    """With the depth maps made constant (zero weights, a bias per joint) the read-out
+    gives each bias back whatever the heatmap; with a depth map equal to one input
+    feature plane it gives that plane's mean under the joint's heatmap, computed here
+    directly from the network's own layers."""
+    import equinox as eqx
+
+    net = armnet.ArmNet(jax.random.PRNGKey(5), width=8)
+    lab = np.random.default_rng(1).integers(0, 5, (120, 160)).astype(np.int32)
+    bias = jnp.array([0.3, -0.2, 0.1, 0.5])
+    const = eqx.tree_at(lambda n: (n.depth.weight, n.depth.bias), net,
+                        (jnp.zeros_like(net.depth.weight), bias[:, None, None]))
+    np.testing.assert_allclose(np.asarray(armnet.predict(const, lab).depths), np.asarray(bias), atol=1e-6)
+    # depth map j = feature plane j of the last layer: the expectation under heatmap DEPTH_ROWS[j]
+    w = jnp.zeros_like(net.depth.weight).at[jnp.arange(4), jnp.arange(4)].set(1.0)
+    picked = eqx.tree_at(lambda n: (n.depth.weight, n.depth.bias), net, (w, jnp.zeros((4, 1, 1))))
+    x = armnet.encode(lab)
+    for i in range(3):
+        x = jax.nn.relu(net.convs[i](x))
+    skip = x
+    x = jax.nn.relu(net.convs[3](skip))
+    x = jax.nn.relu(net.convs[4](x)) + x
+    x = jax.nn.relu(net.convs[5](x)) + x
+    x = jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)[:, :skip.shape[1], :skip.shape[2]]
+    feat = np.asarray(jax.nn.relu(net.up(jnp.concatenate([x, skip], axis=0))), np.float64)
+    logits = np.asarray(net.head(jnp.asarray(feat, jnp.float32)), np.float64)
+    for j, row in enumerate(armnet.DEPTH_ROWS):
+        p = np.exp(logits[row] - logits[row].max())
+        p /= p.sum()
+        assert np.isclose(float(armnet.predict(picked, lab).depths[j]), float((p * feat[j]).sum()), rtol=1e-4,
+                          atol=1e-5)
+
+
+def test_the_mirror_augmentation_swaps_the_sides_of_positions_and_depths():
+    import fit_armnet
+
+    class Mirror:  # an rng that always mirrors and makes the similarity transform the identity
+        def uniform(self, lo=0.0, hi=1.0, size=None):
+            if size is not None:
+                return np.zeros(size)
+            return 0.0 if (lo, hi) == (0.0, 1.0) else (1.0 if (lo, hi) == (0.85, 1.15) else 0.0)
+
+    lab = np.zeros((120, 160), np.int32)
+    lab[10, 20] = 2
+    kp = np.arange(12, dtype=np.float32).reshape(6, 2)
+    depths = np.array([0.1, 0.2, 0.3, 0.4], np.float32)
+    out, kp2, d2 = fit_armnet.augment(Mirror(), lab, kp, depths)
+    assert out[10, 159 - 20] == 2 and out.sum() == 2
+    np.testing.assert_allclose(kp2[:, 0], 159 - kp[list(fit_armnet.MIRROR), 0], atol=1e-4)
+    np.testing.assert_allclose(kp2[:, 1], kp[list(fit_armnet.MIRROR), 1], atol=1e-4)
+    np.testing.assert_array_equal(d2, depths[[2, 3, 0, 1]])  # left and right elbow/wrist swapped
+
+
 def test_a_saved_network_loads_and_predicts_the_same(tmp_path):
     net = armnet.ArmNet(jax.random.PRNGKey(3), width=8)
     path = tmp_path / "net.npz"
@@ -66,9 +119,12 @@ def test_a_saved_network_loads_and_predicts_the_same(tmp_path):
         armnet.load(other)
 
 
-def _model_label_maps(gesture, frames):
+def _model_label_maps(gesture, frames, with_depths=False):
     """Label maps (T, 120, 160) of the model's own rendering of a gesture, and the true
-    keypoints (T, 6, 2) px at that size."""
+    keypoints (T, 6, 2) px at that size (and with ``with_depths`` the true relative
+    depths (T, 4) of the elbows and wrists)."""
+    from jaxmocap.lifting import lift_targets
+
     from jaxmocap.render.reference import render_labels_reference
     from jaxmocap.synth import gesture_trajectory
 
@@ -76,12 +132,14 @@ def _model_label_maps(gesture, frames):
     wc = jm.camera.working_camera(cam, armnet.INPUT_SIZE)
     model = jm.default_model()
     angles, trans = gesture_trajectory(gesture, 165, 0)
-    labels, truth = [], []
+    labels, truth, depths = [], [], []
     for t in frames:
         labels.append(np.asarray(render_labels_reference(angles[t], trans[t], model=model, camera=wc)))
         j = np.asarray(jm.joints_cam_mm(jnp.asarray(angles[t], jnp.float32), jnp.asarray(trans[t], jnp.float32)))
         truth.append(wc.project_np(j[list(KEYPOINT_ROWS)])[0])
-    return np.stack(labels).astype(np.int32), np.stack(truth)
+        depths.append(np.asarray(lift_targets(j)))
+    out = np.stack(labels).astype(np.int32), np.stack(truth)
+    return out + (np.stack(depths),) if with_depths else out
 
 
 def test_the_shipped_network_finds_the_arms_of_the_models_rendering():
@@ -91,13 +149,15 @@ def test_the_shipped_network_finds_the_arms_of_the_models_rendering():
     info = armnet.load_info()
     assert info["takes"] > TRAINING_TAKES and info["median_scale_px"] > 0
     net = armnet.load()
-    errors, truths = [], []
+    errors, truths, depth_errors, depths = [], [], [], []
     for g in ("raising_arms", "joy", "exclaiming", "asking"):
-        labels, truth = _model_label_maps(g, range(0, 165, 15))
-        pos, scale = armnet.predict_batch(net, labels)
-        errors.append(np.linalg.norm(np.asarray(pos) - truth, axis=-1))
+        labels, truth, true_depths = _model_label_maps(g, range(0, 165, 15), with_depths=True)
+        out = armnet.predict_batch(net, labels)
+        errors.append(np.linalg.norm(np.asarray(out.positions) - truth, axis=-1))
         truths.append(truth)
-        assert np.all(np.asarray(scale) > 0)
+        depth_errors.append(np.abs(np.asarray(out.depths) - true_depths))
+        depths.append(true_depths)
+        assert np.all(np.asarray(out.scales) > 0) and np.all(np.asarray(out.depth_scales) > 0)
     err = np.concatenate(errors)  # (frames, 6) px at 160x120
     truth = np.concatenate(truths)
     print("mean error per joint (px):", err.mean(0).round(2))
@@ -107,6 +167,12 @@ def test_the_shipped_network_finds_the_arms_of_the_models_rendering():
     mean_pose_error = np.linalg.norm(truth - truth.mean(0), axis=-1)
     print("the mean pose's wrists (px):", mean_pose_error[:, [2, 5]].mean().round(2))
     assert err[:, [2, 5]].mean() < 0.5 * mean_pose_error[:, [2, 5]].mean()
+    # the depths (arm lengths): nearer than the truths' own mean depths (what a network
+    # that ignores its input could at best give)
+    depth_err, depths = np.concatenate(depth_errors), np.concatenate(depths)
+    mean_depth_error = np.abs(depths - depths.mean(0)).mean()
+    print("depth error (arm lengths):", depth_err.mean().round(3), "the mean depths':", mean_depth_error.round(3))
+    assert depth_err.mean() < DEPTH_SHARE * mean_depth_error
 
 
 def test_the_shipped_network_was_trained_on_allowed_takes_apart_from_the_development_set():
@@ -127,10 +193,11 @@ def test_the_fit_is_reproducible_under_a_seed(tmp_path):
     rng = np.random.default_rng(0)
     d = tmp_path / "set"
     d.mkdir()
-    labels, truth = _model_label_maps("joy", range(0, 165, 20))
+    labels, truth, depths = _model_label_maps("joy", range(0, 165, 20), with_depths=True)
     takes = []
     for i in range(3):
-        np.savez(d / f"{i}.npz", labels=labels, true_labels=labels, keypoints=truth + rng.normal(0, 1, truth.shape))
+        np.savez(d / f"{i}.npz", labels=labels, true_labels=labels, keypoints=truth + rng.normal(0, 1, truth.shape),
+                 depths=depths)
         takes.append(dict(source=f"t{i}.bvh", index=i, started=True, file=f"{i}.npz"))
     import json
 
@@ -157,10 +224,16 @@ def test_the_tracker_option_gives_every_observation_the_networks_keypoints():
     big = np.repeat(np.repeat(labels[0], 2, 0), 2, 1)
     kp2 = detector(observation_from_class_map(big))
     np.testing.assert_allclose(kp2[:, :2], (kp[:, :2] + 0.5) * 2 - 0.5, atol=1e-3)
+    # the depths (arm lengths) do not depend on the resolution
+    r1, r2 = detector.read(observation_from_class_map(labels[0])), detector.read(observation_from_class_map(big))
+    np.testing.assert_array_equal(r1.keypoints, kp)
+    assert r1.depths.shape == (4,) and np.isfinite(r1.depths).all() and np.all(r1.depth_scales > 0)
+    np.testing.assert_allclose(r2.depths, r1.depths, atol=1e-6)
     assert jm.TrackerConfig().arm_keypoints == ARM_KEYPOINTS_DEFAULT
 
 
 SHOULDER_PX = 4.0
+DEPTH_SHARE = 0.85
 ARM_PX = 8.0
 ARM_KEYPOINTS_DEFAULT = True
 TRAINING_TAKES = 100

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import jaxmocap as jm
+from jaxmocap import armnet
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -45,6 +46,23 @@ def test_the_grid_is_scored_and_weight_0_is_the_track(tracks):
         assert row[k]["root_relative_mm"] == pytest.approx(row["tracker"]["root_relative_mm"], abs=0.5)
     assert all(np.isfinite(v["root_relative_mm"]) for v in row.values())
     assert "| 1/170 |" in (out / "depth_lifting.md").read_text()
+
+
+def test_the_networks_depths_are_scored_beside_the_lifting(tracks):
+    """--net: the shipped arm keypoint network's depths at weight 0 score as the track
+    (and as the lifting alone after it), at weight 1 the network's depths alone."""
+    out = tracks / "out_net"
+    assert depth_lifting.main(["--tracks", str(tracks / "tracks"), "--devset", str(tracks / "devset"),
+                               "--weights", "1", "--neighbours", "170", "--net", str(armnet.DEFAULT_FILE),
+                               "--network-weights", "0,1", "--out", str(out)]) == 0
+    row = json.loads((out / "depth_lifting.json").read_text())["clips"]["clip_a"]
+    assert {"net/0", "net/1", "1/170+net/0", "1/170+net/1", "fused/1/170", "net-ema0.5/1"} <= set(row)
+    rr = {k: v["root_relative_mm"] for k, v in row.items()}
+    assert rr["net/0"] == pytest.approx(rr["tracker"], abs=0.5)
+    assert rr["1/170+net/0"] == pytest.approx(rr["1/170"], abs=0.5)
+    assert rr["1/170+net/1"] == pytest.approx(rr["net/1"], abs=0.5)  # the lifting is replaced
+    assert rr["net/1"] != pytest.approx(rr["tracker"], abs=0.5)
+    assert 0 < row["net/truth-depth-error"]["depth_mm"] < 1  # arm lengths
 
 
 def test_true_2d_lifts_the_truth(tracks):

@@ -182,6 +182,34 @@ def test_at_weight_one_only_the_image_counts(open_lifter):
     np.testing.assert_allclose(half, gap / 2, atol=8.0)
 
 
+def test_observed_depths_are_mixed_in_at_their_weight(open_lifter):
+    """Depths read from the frame (the arm keypoint network's): at observed weight 1 and
+    lifting weight 0 the arms go to them (a kinematic jump's depths, which the bones can
+    reach, the image kept); at 0.5 halfway; None is the lifting alone."""
+    jumped = np.asarray(kinematic_jumps(jnp.asarray(POSE, jnp.float32), TRANSLATION, SHAPE, PROPORTIONS)[5])
+    target = np.asarray(lift_targets(_joints(jumped)))
+    own = np.asarray(lift_targets(_joints(POSE)))
+
+    def lifted(weight, observed, v):
+        a, _ = lift_pose_and_spread(open_lifter, POSE, TRANSLATION, SHAPE, weight, proportions=PROPORTIONS,
+                                    neighbours=170, observed_depths=observed, observed_weight=v)
+        return np.asarray(a)
+
+    full = _joints(lifted(0.0, target, 1.0))
+    np.testing.assert_allclose(full[EVAL_IDX], _joints(jumped)[EVAL_IDX], atol=1.0)
+    half = np.asarray(lift_targets(_joints(lifted(0.0, target, 0.5))))
+    np.testing.assert_allclose(half, (own + target) / 2, atol=0.01)
+    # after the lifting: (1 - v) ((1 - w) own + w lifted) + v observed (the gate open)
+    w, v = 0.75, 0.5
+    lifted_depths = np.asarray(lift_distribution(open_lifter, lift_features(_joints(POSE)), 170).depths)
+    mixed = np.asarray(lift_targets(_joints(lifted(w, target, v))))
+    alone = (1 - w) * own + w * lifted_depths
+    # the lifted depths are not all within the bones' reach: the refit misses them a little
+    np.testing.assert_allclose(mixed, (1 - v) * alone + v * target, atol=0.03)
+    assert np.abs(mixed - alone).max() > 0.1  # the observed depths moved it
+    np.testing.assert_array_equal(lifted(0.75, None, 0.5), _lift(open_lifter, POSE, 0.75))
+
+
 def test_the_shipped_lifter_was_made_from_allowed_motion_and_checked(lifter):
     info = load_info()
     assert lifter.n_frames == info["frames"] > 5000
@@ -231,7 +259,9 @@ def test_files_round_trip_and_bad_ones_are_refused(tmp_path):
                                        (dict(weight=True), "weight"), (dict(neighbours=0), "neighbours"),
                                        (dict(neighbours=2.5), "neighbours"), (dict(spread_scale=0), "spread_scale"),
                                        (dict(spread_scale=float("inf")), "spread_scale"),
-                                       (dict(sd_floor_mm=-0.5), "sd_floor_mm"), (dict(sd_floor_mm="1"), "sd_floor_mm")])
+                                       (dict(sd_floor_mm=-0.5), "sd_floor_mm"), (dict(sd_floor_mm="1"), "sd_floor_mm"),
+                                       (dict(network_weight=-0.1), "network_weight"),
+                                       (dict(network_weight=1.5), "network_weight")])
 def test_bad_settings_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
         DepthLiftingConfig(**kw)

@@ -135,8 +135,9 @@ def add_tracker_options(p: argparse.ArgumentParser) -> None:
                    "iteration-allocation curve (instead of --region-iters/--edge-iters)")
     g.add_argument("--depth-lifting", type=_lifting, default=None, metavar="W",
                    help="the share of the arms' depth learned from motion capture for their image positions in each "
-                   f"frame's reported pose (default {DepthLiftingConfig.weight}; 0 = the tracker's depths; tracking "
-                   "is unchanged)")
+                   f"frame's reported pose (default {DepthLiftingConfig.weight}; the arm keypoint network's depths "
+                   f"are mixed in after it at {DepthLiftingConfig.network_weight}; 0 = the tracker's depths, without "
+                   "either; tracking is unchanged)")
     g.add_argument("--output-smoothing", type=_smoothing, default=None, metavar="S",
                    help="causal smoothing of the reported pose: each frame's output is (1 - S) x the estimate + S x "
                    f"the previous output (default {TrackerConfig.output_smoothing}; 0 = the estimates as they are; "
