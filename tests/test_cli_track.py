@@ -227,6 +227,7 @@ PF_CONFIG = {"region_iters": 10, "edge_iters": 5,
              "particle_filter": {"n_particles": 48, "seed": 3}}
 
 
+@pytest.mark.slow
 def test_particle_filter_runs_live_and_gives_the_poses_of_track(seq, seq_path, tmp_path, monkeypatch):
     """The particle filter keeps state between frames: a live camera run with it gives the
     poses jaxmocap.track() gives for the frames the run took; its track.json is a --config."""
