@@ -269,7 +269,7 @@ def test_bad_settings_are_refused(kw, match):
 
 def test_the_tracker_goes_on_from_its_own_estimates(tmp_path):
     """The lifting is an output stage: the residuals (the tracker's search) are the same
-    with it and without; the reported arms differ, their image positions do not."""
+    with it and without; the reported arms move in depth far more than in the image."""
     from jaxmocap.synth import make_sequence
 
     seq = make_sequence("joy", seed=2, first_frames=3)
@@ -284,7 +284,17 @@ def test_the_tracker_goes_on_from_its_own_estimates(tmp_path):
     assert np.abs(on.joints[:, EVAL_IDX, 2] - off.joints[:, EVAL_IDX, 2]).max() > 1.0
     uv_on = seq.camera.project_np(on.joints[:, EVAL_IDX])[0]
     uv_off = seq.camera.project_np(off.joints[:, EVAL_IDX])[0]
-    assert np.abs(uv_on - uv_off).max() < 1.5
+    # each elbow and wrist moves along its ray; where the bones cannot reach both targets
+    # the refit misses them by the least distance, so the image moves a little (more with
+    # the arm keypoint network's depths, which move the arms farther)
+    moved_px = np.linalg.norm(uv_on - uv_off, axis=-1)
+    move = on.joints[:, EVAL_IDX] - off.joints[:, EVAL_IDX]
+    rays = off.joints[:, EVAL_IDX] / np.linalg.norm(off.joints[:, EVAL_IDX], axis=-1, keepdims=True)
+    along = np.abs((move * rays).sum(-1))
+    across = np.linalg.norm(move - (move * rays).sum(-1)[..., None] * rays, axis=-1)
+    print("image moves (px):", moved_px.mean().round(2), moved_px.max().round(2), "across / along the rays (mm):",
+          across.mean().round(1), along.mean().round(1))
+    assert moved_px.max() < 2.5 and moved_px.mean() < 1.5 and across.mean() < along.mean() / 3
     assert on.config.depth_lifting == DepthLiftingConfig()
     # the depth uncertainty: the lifted joints' (the floor and the neighbours' spread,
     # scaled), NaN for the others; none with the lifting off
