@@ -10,9 +10,11 @@ Training: a tenth of the takes (drawn with ``--seed``; every window of a take) i
 augmented (a mirror image with the left and right joints swapped, half the time; a
 random similarity transform, up to 10 degrees, +-15 % scale, 12 px shift; one frame in
 five with the true class maps in place of the front end's), and the loss is the
-negative log-likelihood of a 2-D Laplace error with the network's scale. Adam
+negative log-likelihood of a 2-D Laplace error with the network's scale, plus that of
+a 1-D Laplace error of each depth (the mirror swaps the sides' depths too). Adam
 (optax), the learning rate on a cosine schedule. The held-out takes' mean error per
-joint (px at 160x120) is written into the file's info. About 0.2 s per step on 2 cores.
+joint (px at 160x120) and per depth (arm lengths) is written into the file's info.
+About 0.23 s per step on 2 cores.
 
 Evaluation: the front end started on each clip of ``--split`` as a tracker starts it and
 run on every frame; the network's positions against the true projections, px at the

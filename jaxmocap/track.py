@@ -121,7 +121,9 @@ class TrackerConfig:
     #: development set's validation clips, first 60 frames: 127.0 mm against 155.3
     #: without the network, 135.1 at scale 4 px; weight 1 / 3 / 6 with an earlier fit
     #: 139.3 / 126.3 / 132.7 mm; experiments/README.md, "Arm keypoints from the
-    #: segmentation").  False: the silhouette costs alone, as in the thesis
+    #: segmentation").  Its depths of the elbows and wrists go to the depth lifting of
+    #: every frame (``DepthLiftingConfig.network_weight``), a detector's keypoints given
+    #: or not.  False: the silhouette costs alone, as in the thesis
     arm_keypoints: bool = True
     progress: bool = True
 
