@@ -317,10 +317,18 @@ def pose_with_depths(angles, translation, shape, proportions: Proportions, relat
     :func:`lift_targets` gives them), the arms refitted (:func:`jaxmocap.jumps.fit_arm`:
     bone lengths kept, Table 2-1 respected); the translation, the trunk and the head are
     unchanged.  Pure JAX."""
+    angles, translation, shape, joints = _posed(angles, translation, shape, proportions)
+    return _refit_at_depths(angles, translation, shape, proportions, joints, relative_depths)
+
+
+def _posed(angles, translation, shape, proportions):
     angles = jnp.asarray(angles, jnp.float32)
     translation = jnp.asarray(translation, jnp.float32)
     shape = jnp.asarray(shape, jnp.float32)
-    joints = forward_kinematics(angles, translation, shape, proportions).joints_cam_mm
+    return angles, translation, shape, forward_kinematics(angles, translation, shape, proportions).joints_cam_mm
+
+
+def _refit_at_depths(angles, translation, shape, proportions, joints, relative_depths):
     targets = with_depths(joints, relative_depths)[_DEPTH_IDX]
     out = fit_arm(angles, translation, shape, proportions, 0, targets[0], targets[1])
     return fit_arm(out, translation, shape, proportions, 1, targets[2], targets[3])
@@ -328,14 +336,13 @@ def pose_with_depths(angles, translation, shape, proportions: Proportions, relat
 
 def _lifted_pose(lifter, angles, translation, shape, weight, proportions, neighbours, observed_depths=None,
                  observed_weight=0.0):
-    joints = forward_kinematics(jnp.asarray(angles, jnp.float32), jnp.asarray(translation, jnp.float32),
-                                jnp.asarray(shape, jnp.float32), proportions).joints_cam_mm
+    angles, translation, shape, joints = _posed(angles, translation, shape, proportions)
     lifted = lift_distribution(lifter, lift_features(joints), neighbours)
     w = weight * typicality(lifter, lifted.distance)
     depths = (1.0 - w) * lift_targets(joints) + w * lifted.depths
     if observed_depths is not None:  # a static choice: without them the program is the one without the term
         depths = (1.0 - observed_weight) * depths + observed_weight * jnp.asarray(observed_depths, jnp.float32)
-    out = pose_with_depths(angles, translation, shape, proportions, depths)
+    out = _refit_at_depths(angles, translation, shape, proportions, joints, depths)
     return out, lifted.spread * arm_length_mm(joints)
 
 

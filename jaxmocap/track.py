@@ -311,7 +311,6 @@ class Session:
         self._keypointed = False  # keypoints were given with a frame
         self._lifter = None if self.config.depth_lifting is None else DepthLifter.load_default()
         self._arm_keypoints = None
-        self._arm_depths = None  # the network's relative depths of the frame being tracked
         if self.config.arm_keypoints:
             from .armnet import ArmKeypoints
 
@@ -413,10 +412,12 @@ class Session:
         return self._step(observation, time.perf_counter())
 
     def _step(self, observation, t0: float) -> FrameEstimate | None:
-        self._arm_depths = None
-        if self._arm_keypoints is not None:
+        arm_depths = None  # the network's, where the output stage mixes them in
+        lifting = self.config.depth_lifting
+        wants_depths = lifting is not None and bool(lifting.network_weight)
+        if self._arm_keypoints is not None and (observation.keypoints is None or wants_depths):
             reading = self._arm_keypoints.read(observation)
-            self._arm_depths = reading.depths
+            arm_depths = reading.depths if wants_depths else None
             if observation.keypoints is None:
                 observation = observation.with_keypoints(reading.keypoints)
         if self.state is None:
@@ -436,7 +437,7 @@ class Session:
                     self.frontend.forget_subject()
                 return None
         self.state, est = self.tracker.step(self.state, observation)
-        est = self._lifted(est)
+        est = self._lifted(est, arm_depths)
         seconds = time.perf_counter() - t0
         self.raw_estimates.append(est._replace(seconds=seconds))
         est = self._smoothed(est)._replace(seconds=seconds)
@@ -444,16 +445,16 @@ class Session:
         self.frame_index.append(self.pushed - 1)
         return est
 
-    def _lifted(self, est: FrameEstimate) -> FrameEstimate:
-        """The estimate with ``config.depth_lifting`` applied (the residuals and the
+    def _lifted(self, est: FrameEstimate, observed_depths=None) -> FrameEstimate:
+        """The estimate with ``config.depth_lifting`` applied, ``observed_depths`` (4,)
+        the arm keypoint network's depths of the frame or None (the residuals and the
         filter's joint covariance stay the tracker's)."""
         c = self.config.depth_lifting
-        if c is None or not (c.weight or (c.network_weight and self._arm_depths is not None)):
+        if c is None or not (c.weight or observed_depths is not None):
             return est
-        observed = None if self._arm_depths is None or not c.network_weight else self._arm_depths
         a, spread_mm = lift_pose_and_spread(self._lifter, est.angles, est.translation, self.state.shape, c.weight,
                                             proportions=self.model.key[0], neighbours=c.neighbours,
-                                            observed_depths=observed, observed_weight=c.network_weight)
+                                            observed_depths=observed_depths, observed_weight=c.network_weight)
         out = frame_estimate(self.model.key, a, est.translation, self.state.shape, est.region_residual,
                              est.edge_residual)
         sd = np.full(len(JOINT_NAMES), np.nan)
