@@ -53,40 +53,50 @@ def parse_list(text: str, cast, what: str) -> list:
     return values
 
 
-def lifted_joints(lifter, angles, translation, shape, weight: float, neighbours: int, proportions):
-    """The joints (T, 9, 3) mm of a track's poses after :func:`lift_pose`."""
+def lifted_joints(lifter, angles, translation, shape, weight: float, neighbours: int, proportions,
+                  observed_depths=None, observed_weight: float = 0.0):
+    """The joints (T, 9, 3) mm of a track's poses after the tracker's output stage
+    (:func:`jaxmocap.lifting.lift_pose_and_spread`; with ``observed_depths`` (T, 4), the
+    network's, mixed in at ``observed_weight``)."""
     import jax
     import jax.numpy as jnp
 
-    from jaxmocap.body import joints_cam_mm
-    from jaxmocap.lifting import lift_pose
+    from jaxmocap.lifting import lift_pose_and_spread
 
     shape = jnp.asarray(shape, jnp.float32)
-    lifted = jax.vmap(lambda a, t: lift_pose(lifter, a, t, shape, weight, proportions=proportions,
-                                             neighbours=neighbours))(jnp.asarray(angles, jnp.float32),
-                                                                     jnp.asarray(translation, jnp.float32))
-    return np.asarray(jax.vmap(lambda a, t: joints_cam_mm(a, t, shape, proportions))(lifted, jnp.asarray(
-        translation, jnp.float32)), np.float64)
+    t = jnp.asarray(translation, jnp.float32)
+
+    def one(a, t, d):
+        return lift_pose_and_spread(lifter, a, t, shape, weight, proportions=proportions, neighbours=neighbours,
+                                    observed_depths=d, observed_weight=observed_weight)[0]
+
+    observed = None if observed_depths is None else jnp.asarray(observed_depths, jnp.float32)
+    lifted = jax.vmap(one)(jnp.asarray(angles, jnp.float32), t, observed)
+    return joints_of(lifted, t, shape, proportions)
+
+
+def joints_of(angles, translation, shape, proportions):
+    """The joints (T, 9, 3) mm of poses (T, 20) and (T, 3)."""
+    import jax
+
+    from jaxmocap.body import joints_cam_mm
+
+    return np.asarray(jax.vmap(lambda a, t: joints_cam_mm(a, t, shape, proportions))(angles, translation), np.float64)
 
 
 def network_depths(net, seq, frame_index) -> tuple[np.ndarray, np.ndarray]:
     """The network's depths (T, 4) and their Laplace scales (T, 4) (arm lengths) at the
     frames ``frame_index`` of ``seq``, from the front end started as a tracker starts it."""
-    from segmentation_devset import start_frontend
+    from keypoint_set import frontend_labels
 
-    import jaxmocap as jm
     from jaxmocap import armnet
-    from jaxmocap.track import resize_to
 
-    fe, start, wc = start_frontend(seq, jm.FrontendConfig(), (160, 120))
-    if fe is None or start > frame_index[0]:
-        raise SystemExit(f"{seq.meta.get('name', 'clip')}: the front end starts at {start}, the track at "
-                         f"{frame_index[0]}")
-    labels = {}
-    for t in range(start, int(frame_index[-1]) + 1):
-        r = fe.process(resize_to(seq.frames[t], wc))
-        labels[t] = armnet.input_labels(r.labels, r.foreground)
-    out = armnet.predict_batch(net, np.stack([labels[int(t)] for t in frame_index]))
+    got = frontend_labels(seq, stop=int(frame_index[-1]) + 1)
+    if got is None or got[2] > frame_index[0]:
+        raise SystemExit(f"{seq.meta.get('name', 'clip')}: the front end starts at {None if got is None else got[2]}, "
+                         f"the track at {frame_index[0]}")
+    labels, _, start = got
+    out = armnet.predict_batch(net, labels[np.asarray(frame_index) - start].astype(np.int32))
     return np.asarray(out.depths, np.float64), np.asarray(out.depth_scales, np.float64)
 
 
@@ -96,21 +106,19 @@ def joints_at_depths(angles, translation, shape, relative_depths, proportions):
     import jax
     import jax.numpy as jnp
 
-    from jaxmocap.body import joints_cam_mm
     from jaxmocap.lifting import pose_with_depths
 
     shape = jnp.asarray(shape, jnp.float32)
     t = jnp.asarray(translation, jnp.float32)
     posed = jax.jit(jax.vmap(lambda a, t, d: pose_with_depths(a, t, shape, proportions, d)))(
         jnp.asarray(angles, jnp.float32), t, jnp.asarray(relative_depths, jnp.float32))
-    return np.asarray(jax.vmap(lambda a, t: joints_cam_mm(a, t, shape, proportions))(posed, t), np.float64)
+    return joints_of(posed, t, shape, proportions)
 
 
 def network_settings(lifter, joints, net_depths, net_scales, weights, neighbours, network_weights) -> dict:
-    """The relative depths (T, 4) of the settings with the network's depths: ``net/V``
-    (in place of the lifted ones), ``net-emaA/V`` (smoothed causally first, an
-    exponential moving average), ``W/N+net/V`` (after the lifting, as the tracker mixes
-    them: :attr:`jaxmocap.lifting.DepthLiftingConfig.network_weight`) and
+    """The relative depths (T, 4) of the alternatives to the tracker's mixture measured
+    beside it: ``net/V`` (the network's depths in place of the lifted ones),
+    ``net-emaA/V`` (smoothed causally first, an exponential moving average) and
     ``fused/W/N`` (the lifted and the network's averaged by their precisions)."""
     from jaxmocap.lifting import lift_distribution, lift_features, lift_targets, typicality
 
@@ -125,12 +133,8 @@ def network_settings(lifter, joints, net_depths, net_scales, weights, neighbours
     for n in neighbours:
         d = lift_distribution(lifter, lift_features(np.asarray(joints, np.float32)), n)
         tau = np.asarray(typicality(lifter, d.distance), np.float64)[:, None]
-        lifted = np.asarray(d.depths, np.float64)
-        for w in weights:
-            alone = (1 - w * tau) * own + w * tau * lifted
-            out.update({f"{w:g}/{n}+net/{v:g}": (1 - v) * alone + v * net_depths for v in network_weights})
         prec_k = tau / np.maximum(np.asarray(d.spread, np.float64), 1e-3) ** 2
-        fused = (prec_k * lifted + net_depths / net_var) / (prec_k + 1.0 / net_var)
+        fused = (prec_k * np.asarray(d.depths, np.float64) + net_depths / net_var) / (prec_k + 1.0 / net_var)
         out.update({f"fused/{w:g}/{n}": (1 - w) * own + w * fused for w in weights})
     return out
 
@@ -210,8 +214,12 @@ def main(argv=None) -> int:
                 row["net/truth-depth-error"] = dict(root_relative_mm=float("nan"), depth_mm=float(np.mean(np.abs(
                     nd - np.asarray(lift_targets(np.asarray(truth, np.float32)))))), image_px=float("nan"),
                     jitter_ratio=float("nan"))
+                for w, n in settings:  # the tracker's mixture: the lifting, then the network's depths
+                    for v in network_weights:
+                        joints = lifted_joints(lifter, a, t, shape, w, n, proportions, nd, v)
+                        row[f"{w:g}/{n}+net/{v:g}"] = score(joints, truth, seq.camera)
                 for k, d in network_settings(lifter, tr["joints"], nd, ns, weights, neighbours,
-                                                 network_weights).items():
+                                             network_weights).items():
                     row[k] = score(joints_at_depths(a, t, shape, d, proportions), truth, seq.camera)
         clips[f.stem] = row
         best = min((k for k in row if np.isfinite(row[k]["root_relative_mm"])),

@@ -201,24 +201,20 @@ def train(args) -> int:
     return 0
 
 
-def clip_errors(net, seq, start_frontend) -> dict:
+def clip_errors(net, seq) -> dict:
     """The network's error per joint (px at the clip's size) over the frames from the
     front end's start, on one clip."""
+    from keypoint_set import frontend_labels
+
     from jaxmocap import armnet
     from jaxmocap.keypoints import KEYPOINT_ROWS, scale_keypoints
-    from jaxmocap.track import resize_to
 
-    import jaxmocap as jm
-
-    fe, start, wc = start_frontend(seq, jm.FrontendConfig(), armnet.INPUT_SIZE)
-    if fe is None:
+    got = frontend_labels(seq)
+    if got is None:
         return dict(started=False)
-    L = []
-    for t in range(start, seq.n_frames):
-        r = fe.process(resize_to(seq.frames[t], wc))
-        L.append(armnet.input_labels(r.labels, r.foreground))
-    pos = armnet.predict_batch(net, np.stack(L)).positions
-    pos = scale_keypoints(np.asarray(pos), wc.size, seq.camera.size)  # at the clip's size
+    labels, _, start = got
+    pos = armnet.predict_batch(net, labels.astype(np.int32)).positions
+    pos = scale_keypoints(np.asarray(pos), armnet.INPUT_SIZE, seq.camera.size)  # at the clip's size
     true_px, _ = seq.camera.project_np(np.asarray(seq.joints)[start:, list(KEYPOINT_ROWS)])
     err = np.linalg.norm(pos - true_px, axis=-1)
     return dict(started=True, start=int(start), error_px=err.mean(0).tolist(), mean_px=float(err.mean()))
@@ -228,13 +224,12 @@ def evaluate(args) -> int:
     import jaxmocap as jm
     from jaxmocap import armnet
     from jaxmocap.keypoints import KEYPOINT_JOINTS
-    from segmentation_devset import start_frontend
 
     net = armnet.load(args.net)
     manifest = json.loads((Path(args.devset) / "manifest.json").read_text())
     rows = []
     for name in manifest["splits"][args.split]:
-        r = clip_errors(net, jm.load_sequence(Path(args.devset) / "clips" / f"{name}.npz"), start_frontend)
+        r = clip_errors(net, jm.load_sequence(Path(args.devset) / "clips" / f"{name}.npz"))
         rows.append((name, r))
         if r["started"]:
             print(f"{name}: {r['mean_px']:.2f} px  " + " ".join(f"{v:.1f}" for v in r["error_px"]), flush=True)

@@ -80,9 +80,11 @@ def balanced(takes: list[str], n: int, seed: int, max_windows: int = 8) -> list[
     return out[:n]
 
 
-def frontend_labels(seq) -> tuple[np.ndarray, np.ndarray, int] | None:
-    """The front end's labels (T', 120, 160) from its start frame on, the true class maps
-    beside them and the start frame; None where the front end does not start."""
+def frontend_labels(seq, stop: int | None = None) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """The front end's labels (T', 120, 160) (the arm keypoint network's input,
+    :func:`jaxmocap.armnet.input_labels`) from its start frame on, up to ``stop``
+    (default: the clip's end), the true class maps beside them and the start frame; None
+    where the front end does not start."""
     import cv2
 
     import jaxmocap as jm
@@ -94,7 +96,7 @@ def frontend_labels(seq) -> tuple[np.ndarray, np.ndarray, int] | None:
     if fe is None:
         return None
     labels, truth = [], []
-    for t in range(start, seq.n_frames):
+    for t in range(start, seq.n_frames if stop is None else min(stop, seq.n_frames)):
         r = fe.process(resize_to(seq.frames[t], wc))
         labels.append(input_labels(r.labels, r.foreground).astype(np.uint8))
         truth.append(cv2.resize(np.asarray(seq.class_maps[t], np.uint8), (wc.width, wc.height),
