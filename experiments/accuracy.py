@@ -84,7 +84,8 @@ def replaced(config, path: str, value: str):
     old = getattr(config, head)
     if rest:
         return dataclasses.replace(config, **{head: replaced(old, rest, value)})
-    cast = type(old) if old is not None else float
+    annotation = str(next(f.type for f in dataclasses.fields(config) if f.name == head))
+    cast = type(old) if old is not None else (str if annotation.startswith("str") else float)
     new = (value.lower() in ("1", "true", "yes")) if cast is bool else cast(value)
     return dataclasses.replace(config, **{head: new})
 

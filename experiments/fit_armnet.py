@@ -18,7 +18,7 @@ About 0.23 s per step on 2 cores.
 
 Evaluation: the front end started on each clip of ``--split`` as a tracker starts it and
 run on every frame; the network's positions against the true projections, px at the
-clips' own size (320x240), per joint.
+clips' own size (320x240), per joint, and its depths against the true ones, arm lengths.
 """
 
 from __future__ import annotations
@@ -202,28 +202,34 @@ def train(args) -> int:
 
 
 def clip_errors(net, seq) -> dict:
-    """The network's error per joint (px at the clip's size) over the frames from the
-    front end's start, on one clip."""
+    """The network's error per joint (px at the clip's size) and per depth (arm lengths,
+    :func:`jaxmocap.lifting.lift_targets`) over the frames from the front end's start,
+    on one clip."""
     from keypoint_set import frontend_labels
 
     from jaxmocap import armnet
     from jaxmocap.keypoints import KEYPOINT_ROWS, scale_keypoints
+    from jaxmocap.lifting import lift_targets
 
     got = frontend_labels(seq)
     if got is None:
         return dict(started=False)
     labels, _, start = got
-    pos = armnet.predict_batch(net, labels.astype(np.int32)).positions
-    pos = scale_keypoints(np.asarray(pos), armnet.INPUT_SIZE, seq.camera.size)  # at the clip's size
-    true_px, _ = seq.camera.project_np(np.asarray(seq.joints)[start:, list(KEYPOINT_ROWS)])
+    out = armnet.predict_batch(net, labels.astype(np.int32))
+    pos = scale_keypoints(np.asarray(out.positions), armnet.INPUT_SIZE, seq.camera.size)  # at the clip's size
+    joints = np.asarray(seq.joints)[start:]
+    true_px, _ = seq.camera.project_np(joints[:, list(KEYPOINT_ROWS)])
     err = np.linalg.norm(pos - true_px, axis=-1)
-    return dict(started=True, start=int(start), error_px=err.mean(0).tolist(), mean_px=float(err.mean()))
+    depth_err = np.abs(np.asarray(out.depths) - np.asarray(lift_targets(np.asarray(joints, np.float32))))
+    return dict(started=True, start=int(start), error_px=err.mean(0).tolist(), mean_px=float(err.mean()),
+                depth_error=depth_err.mean(0).tolist(), mean_depth_error=float(depth_err.mean()))
 
 
 def evaluate(args) -> int:
     import jaxmocap as jm
     from jaxmocap import armnet
     from jaxmocap.keypoints import KEYPOINT_JOINTS
+    from jaxmocap.lifting import DEPTH_JOINTS
 
     net = armnet.load(args.net)
     manifest = json.loads((Path(args.devset) / "manifest.json").read_text())
@@ -232,11 +238,16 @@ def evaluate(args) -> int:
         r = clip_errors(net, jm.load_sequence(Path(args.devset) / "clips" / f"{name}.npz"))
         rows.append((name, r))
         if r["started"]:
-            print(f"{name}: {r['mean_px']:.2f} px  " + " ".join(f"{v:.1f}" for v in r["error_px"]), flush=True)
+            print(f"{name}: {r['mean_px']:.2f} px  " + " ".join(f"{v:.1f}" for v in r["error_px"])
+                  + f"; depth {r['mean_depth_error']:.3f}  " + " ".join(f"{v:.3f}" for v in r["depth_error"]),
+                  flush=True)
     done = [r for _, r in rows if r["started"]]
     per_joint = np.mean([r["error_px"] for r in done], axis=0)
+    per_depth = np.mean([r["depth_error"] for r in done], axis=0)
     print(f"mean over {len(done)} clips: {np.mean([r['mean_px'] for r in done]):.2f} px; "
-          + ", ".join(f"{j} {v:.1f}" for j, v in zip(KEYPOINT_JOINTS, per_joint)))
+          + ", ".join(f"{j} {v:.1f}" for j, v in zip(KEYPOINT_JOINTS, per_joint))
+          + f"; depth {np.mean([r['mean_depth_error'] for r in done]):.3f} arm lengths; "
+          + ", ".join(f"{j} {v:.3f}" for j, v in zip(DEPTH_JOINTS, per_depth)))
     return 0
 
 

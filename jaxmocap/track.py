@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from pathlib import Path
 from typing import Sequence as Seq
 
 import cv2
@@ -125,11 +126,17 @@ class TrackerConfig:
     #: every frame (``DepthLiftingConfig.network_weight``), a detector's keypoints given
     #: or not.  False: the silhouette costs alone, as in the thesis
     arm_keypoints: bool = True
+    #: the arm keypoint network's file (``experiments/fit_armnet.py``'s output); None:
+    #: the shipped one, ``jaxmocap/data/armnet.npz``
+    arm_network: str | None = None
     progress: bool = True
 
     def __post_init__(self):
         check_output_smoothing(self.output_smoothing, "TrackerConfig.output_smoothing")
         check_offline_smoothing(self.offline_smoothing_frames, "TrackerConfig.offline_smoothing_frames")
+        if self.arm_network is not None and not Path(self.arm_network).is_file():
+            raise ValueError(f"TrackerConfig.arm_network: no file {self.arm_network} (give a network made by "
+                             "experiments/fit_armnet.py, or None for the shipped one)")
 
     def resolved_registration(self) -> RegistrationConfig:
         """The registration settings with ``time_budget_ms`` turned into iteration counts
@@ -314,7 +321,8 @@ class Session:
         if self.config.arm_keypoints:
             from .armnet import ArmKeypoints
 
-            self._arm_keypoints = ArmKeypoints()
+            self._arm_keypoints = ArmKeypoints() if self.config.arm_network is None \
+                else ArmKeypoints(self.config.arm_network)
 
     def push(self, image, keypoints=None) -> FrameEstimate | None:
         """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size (None: still

@@ -1,7 +1,8 @@
 """The arm keypoint network (jaxmocap.armnet): its pieces against direct computations,
 the file round trip and its errors, the shipped network's positions and depths on label
 maps of the model's own rendering (poses it was not trained on), its fit's reproducibility under a seed,
-and the tracker's option."""
+the training set's arm-pose augmentation, the evaluation on a front end's labels, and the
+tracker's options (the network on or off, another network's file)."""
 
 import sys
 from pathlib import Path
@@ -237,3 +238,78 @@ DEPTH_SHARE = 0.85
 ARM_PX = 8.0
 ARM_KEYPOINTS_DEFAULT = True
 TRAINING_TAKES = 100
+
+
+def test_the_arm_pose_augmentation_moves_only_the_arms_smoothly_inside_table_2_1():
+    import keypoint_set
+    from jaxmocap.body import ANGLE_MAX_RAD, ANGLE_MIN_RAD
+    from jaxmocap.synth import gesture_trajectory
+
+    angles, _ = gesture_trajectory("joy", 120, 0)
+    angles = np.asarray(angles, np.float64)
+    arms = sorted(sum(keypoint_set.ARM_ANGLE_ROWS, ()))
+    rest = [k for k in range(angles.shape[1]) if k not in arms]
+    out = keypoint_set.drawn_arm_poses(angles, np.random.default_rng(1))
+    np.testing.assert_array_equal(out, keypoint_set.drawn_arm_poses(angles, np.random.default_rng(1)))
+    np.testing.assert_array_equal(out[:, rest], angles[:, rest])
+    assert np.all(out >= ANGLE_MIN_RAD - 1e-12) and np.all(out <= ANGLE_MAX_RAD + 1e-12)
+    assert np.degrees(np.abs(out[:, arms] - angles[:, arms]).mean()) > 10.0
+    # smooth: no step larger than a smoothstep's steepest over the shortest gap, beyond the take's own
+    span = ANGLE_MAX_RAD[arms] - ANGLE_MIN_RAD[arms]
+    bound = 1.5 * 2 * span / keypoint_set.ARM_POSE_GAP_FRAMES[0] + np.abs(np.diff(angles[:, arms], axis=0)).max(0)
+    assert np.all(np.abs(np.diff(out[:, arms], axis=0)) <= bound + 1e-9)
+    # over many windows the shoulders reach most of their range, which the takes' walks do not
+    flexion = np.concatenate([keypoint_set.drawn_arm_poses(angles, np.random.default_rng(s))[:, 6]
+                              for s in range(20)])
+    lo, hi = np.percentile(flexion, [5, 95])
+    assert hi - lo > 0.6 * (ANGLE_MAX_RAD[6] - ANGLE_MIN_RAD[6])
+
+
+def test_smoothstep_path_passes_its_keyframes_at_rest():
+    import keypoint_set
+
+    times = np.array([0.0, 4.0, 10.0])
+    values = np.array([[0.0, 1.0], [2.0, -1.0], [1.0, 0.0]])
+    path = keypoint_set.smoothstep_path(times, values, 11)
+    np.testing.assert_allclose(path[[0, 4, 10]], values)
+    np.testing.assert_allclose(path[2], values[:2].mean(0))  # halfway between two keys, halfway between the values
+    step = np.diff(path, axis=0)
+    assert np.all(np.abs(step[[0, 3, 4, 9]]) < np.abs(step[[1, 2, 6, 7]]).max(0))  # slow near the keys
+
+
+def test_the_tracker_reads_a_given_network_file(tmp_path):
+    from jaxmocap.observation import observation_from_class_map
+
+    with pytest.raises(ValueError, match="arm_network: no file"):
+        jm.TrackerConfig(arm_network=str(tmp_path / "missing.npz"))
+    other = tmp_path / "other.npz"
+    armnet.save(other, armnet.ArmNet(jax.random.PRNGKey(5), width=8), dict(median_scale_px=2.0))
+    labels, _ = _model_label_maps("raising_arms", [60])
+    obs = observation_from_class_map(labels[0])
+    shipped = jm.Session(camera=jm.Camera.default(), config=jm.TrackerConfig(progress=False))._arm_keypoints
+    given = jm.Session(camera=jm.Camera.default(),
+                       config=jm.TrackerConfig(arm_network=str(other), progress=False))._arm_keypoints
+    np.testing.assert_array_equal(given(obs), armnet.ArmKeypoints(other)(obs))
+    assert not np.allclose(given(obs), shipped(obs))
+
+
+def test_the_evaluation_scores_the_networks_positions_and_depths_against_the_truth():
+    import fit_armnet
+    from keypoint_set import frontend_labels
+    from jaxmocap.keypoints import KEYPOINT_ROWS, scale_keypoints
+    from jaxmocap.lifting import lift_targets
+    from jaxmocap.synth import make_sequence
+
+    seq = make_sequence("asking", seed=3, first_frames=5)
+    net = armnet.load()
+    r = fit_armnet.clip_errors(net, seq)
+    assert r["started"] and len(r["error_px"]) == 6 and len(r["depth_error"]) == 4
+    labels, _, start = frontend_labels(seq)
+    out = armnet.predict_batch(net, labels.astype(np.int32))
+    joints = np.asarray(seq.joints)[start:]
+    true_px, _ = seq.camera.project_np(joints[:, list(KEYPOINT_ROWS)])
+    pos = scale_keypoints(np.asarray(out.positions), armnet.INPUT_SIZE, seq.camera.size)
+    np.testing.assert_allclose(r["error_px"], np.linalg.norm(pos - true_px, axis=-1).mean(0), rtol=1e-6)
+    truth = np.asarray(lift_targets(np.asarray(joints, np.float32)))
+    np.testing.assert_allclose(r["depth_error"], np.abs(np.asarray(out.depths) - truth).mean(0), rtol=1e-6)
+    assert r["mean_depth_error"] == pytest.approx(np.mean(r["depth_error"]))

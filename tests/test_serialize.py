@@ -7,6 +7,7 @@ import enum
 import json
 import math
 import re
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -292,7 +293,8 @@ def test_real_errors():
 # -- every config class, every field away from its default ----------------------------
 
 #: values for fields whose perturbed default would not be valid (a choice among names)
-_NON_DEFAULT = {("CalibrationConfig", "start_pose"): "cactus", ("ParticleFilterConfig", "estimate"): "mean"}
+_NON_DEFAULT = {("CalibrationConfig", "start_pose"): "cactus", ("ParticleFilterConfig", "estimate"): "mean",
+                ("TrackerConfig", "arm_network"): str(Path(jm.__file__).parent / "data" / "armnet.npz")}
 
 
 def _perturbed(tp, default, owner: str, name: str):

@@ -57,6 +57,9 @@ def test_accuracy_variants_replace_nested_fields():
     assert got["pfj"].particle_filter.jump_fraction == 0.2 and got["pfj"].particle_filter.estimate == "mean"
     assert got["pfj"].particle_filter.n_particles == 200 and got["particle"] == base["particle"]
     assert got["reg"].frontend.open_px == 1 and got["reg"].registration.pose_prior_weight == 0.01
+    # a field that is None by default takes its annotation's type (a file name stays a string)
+    net = str(Path(__file__).resolve().parents[1] / "jaxmocap" / "data" / "armnet.npz")
+    assert accuracy.add_variants(base, [f"n=registration:arm_network={net}"])["n"].arm_network == net
     with pytest.raises(SystemExit, match="no field"):
         accuracy.add_variants(base, ["x=particle:particle_filter.jumps=1"])
     with pytest.raises(SystemExit, match="BASE"):
