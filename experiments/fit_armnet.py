@@ -2,7 +2,7 @@
 ``experiments/keypoint_set.py``, and measure it on the development set's front end.
 
     python experiments/fit_armnet.py --set data/keypoint_set [DIR ...] [--out jaxmocap/data/armnet.npz]
-                                     [--steps 3000] [--batch 32] [--seed 0]
+                                     [--steps 3000] [--batch 32] [--seed 0] [--positions-only DIR ...]
     python experiments/fit_armnet.py --evaluate [--net jaxmocap/data/armnet.npz]
                                      --devset data/devset [--split validation]
 
@@ -11,7 +11,8 @@ augmented (a mirror image with the left and right joints swapped, half the time;
 random similarity transform, up to 10 degrees, +-15 % scale, 12 px shift; one frame in
 five with the true class maps in place of the front end's), and the loss is the
 negative log-likelihood of a 2-D Laplace error with the network's scale, plus that of
-a 1-D Laplace error of each depth (the mirror swaps the sides' depths too). Adam
+a 1-D Laplace error of each depth (the mirror swaps the sides' depths too; not for the
+frames of the sets named by ``--positions-only``, which train the positions alone). Adam
 (optax), the learning rate on a cosine schedule. The held-out takes' mean error per
 joint (px at 160x120) and per depth (arm lengths) is written into the file's info.
 About 0.23 s per step on 2 cores.
@@ -40,11 +41,14 @@ DEPTH_MIRROR = (2, 3, 0, 1)
 TRUE_LABELS_SHARE = 0.2
 
 
-def load_set(directories) -> tuple[list[str], list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+def load_set(directories, positions_only=()) -> tuple[list[str], list[np.ndarray], list[np.ndarray], list[np.ndarray],
+                                                     list[np.ndarray], list[bool]]:
     """Every started take of the sets in ``directories``: (names, labels, true labels,
-    keypoints, depths). ValueError where a take has no depths (a set written before them:
+    keypoints, depths, whether its depths are learned: not for the sets in
+    ``positions_only``). ValueError where a take has no depths (a set written before them:
     run keypoint_set.py on it again)."""
-    names, labels, truth, kps, depths = [], [], [], [], []
+    names, labels, truth, kps, depths, depth_on = [], [], [], [], [], []
+    only = {Path(d).resolve() for d in positions_only}
     for directory in directories:
         index = json.loads((Path(directory) / "index.json").read_text())
         for e in index["takes"]:
@@ -59,7 +63,8 @@ def load_set(directories) -> tuple[list[str], list[np.ndarray], list[np.ndarray]
                 truth.append(d["true_labels"])
                 kps.append(d["keypoints"])
                 depths.append(d["depths"])
-    return names, labels, truth, kps, depths
+                depth_on.append(Path(directory).resolve() not in only)
+    return names, labels, truth, kps, depths, depth_on
 
 
 def augment(rng, labels: np.ndarray, keypoints: np.ndarray, depths: np.ndarray,
@@ -85,13 +90,14 @@ def augment(rng, labels: np.ndarray, keypoints: np.ndarray, depths: np.ndarray,
     return out, kp.astype(np.float32), np.asarray(depths, np.float32)
 
 
-def batches(rng, labels, truth, kps, depths, batch: int):
+def batches(rng, labels, truth, kps, depths, batch: int, depth_on=None):
     """Endless augmented batches (labels (B, 120, 160) int32, keypoints (B, 6, 2), weights
-    (B, 6), depths (B, 4))."""
+    (B, 6), depths (B, 4), whether each depth is learned (B,))."""
     sizes = np.array([len(x) for x in labels])
     p = sizes / sizes.sum()
+    depth_on = [True] * len(labels) if depth_on is None else depth_on
     while True:
-        L, K, D = [], [], []
+        L, K, D, F = [], [], [], []
         for _ in range(batch):
             i = rng.choice(len(labels), p=p)
             t = rng.integers(sizes[i])
@@ -100,15 +106,16 @@ def batches(rng, labels, truth, kps, depths, batch: int):
             L.append(a)
             K.append(k)
             D.append(d)
+            F.append(float(depth_on[i]))
         K = np.stack(K)
         inside = (K[..., 0] > -8) & (K[..., 0] < 168) & (K[..., 1] > -8) & (K[..., 1] < 128)
-        yield np.stack(L).astype(np.int32), K, inside.astype(np.float32), np.stack(D)
+        yield np.stack(L).astype(np.int32), K, inside.astype(np.float32), np.stack(D), np.asarray(F, np.float32)
 
 
-def loss_fn(net, labels, keypoints, weights, depths):
+def loss_fn(net, labels, keypoints, weights, depths, depth_on):
     """The negative log-likelihood of the positions (2-D Laplace, px) and of the depths
     (1-D Laplace, arm lengths) under the network's scales; a depth counts where its
-    joint is inside the image."""
+    joint is inside the image and its frame's depths are learned (``depth_on``)."""
     import jax
     import jax.numpy as jnp
 
@@ -118,24 +125,28 @@ def loss_fn(net, labels, keypoints, weights, depths):
     err = jnp.sqrt(jnp.sum((out.positions - keypoints) ** 2, axis=-1) + 1e-6)
     nll = err / out.scales + 2.0 * jnp.log(out.scales)
     pos_loss = jnp.sum(nll * weights) / jnp.maximum(jnp.sum(weights), 1.0)
-    dw = weights[:, jnp.array(DEPTH_ROWS)]
+    dw = weights[:, jnp.array(DEPTH_ROWS)] * depth_on[:, None]
     dnll = jnp.abs(out.depths - depths) / out.depth_scales + jnp.log(out.depth_scales)
     return pos_loss + jnp.sum(dnll * dw) / jnp.maximum(jnp.sum(dw), 1.0)
 
 
-def held_out_errors(net, labels, kps, depths) -> tuple[np.ndarray, float, np.ndarray, float]:
+def held_out_errors(net, labels, kps, depths, depth_on=None) -> tuple[np.ndarray, float, np.ndarray, float]:
     """On the held-out frames: the mean error per joint (px at 160x120), the median
-    scale, the mean depth error per depth joint (arm lengths) and the median depth scale."""
+    scale, the mean depth error per depth joint (arm lengths; over the windows whose
+    depths are learned, ``depth_on``) and the median depth scale."""
     from jaxmocap import armnet
 
     errs, scales, derrs, dscales = [], [], [], []
-    for L, K, D in zip(labels, kps, depths):
+    for L, K, D, on in zip(labels, kps, depths, [True] * len(labels) if depth_on is None else depth_on):
         for s in range(0, len(L), 64):
             out = armnet.predict_batch(net, np.asarray(L[s:s + 64], np.int32))
             errs.append(np.linalg.norm(np.asarray(out.positions) - K[s:s + 64], axis=-1))
             scales.append(np.asarray(out.scales))
-            derrs.append(np.abs(np.asarray(out.depths) - D[s:s + 64]))
-            dscales.append(np.asarray(out.depth_scales))
+            if on:
+                derrs.append(np.abs(np.asarray(out.depths) - D[s:s + 64]))
+                dscales.append(np.asarray(out.depth_scales))
+    if not derrs:  # no held-out window learns its depths
+        derrs, dscales = [np.full((1, 4), np.nan)], [np.full((1, 4), np.nan)]
     return (np.concatenate(errs).mean(0), float(np.median(np.concatenate(scales))),
             np.concatenate(derrs).mean(0), float(np.median(np.concatenate(dscales))))
 
@@ -149,7 +160,7 @@ def train(args) -> int:
     from jaxmocap.keypoints import KEYPOINT_JOINTS
     from jaxmocap.lifting import DEPTH_JOINTS
 
-    names, labels, truth, kps, depths = load_set(args.set)
+    names, labels, truth, kps, depths, depth_on = load_set(args.set, args.positions_only)
     rng = np.random.default_rng(args.seed)
     sources = sorted(set(names))  # a take's windows stay together
     held_sources = {sources[i] for i in rng.permutation(len(sources))[:max(1, len(sources) // 10)]}
@@ -164,19 +175,20 @@ def train(args) -> int:
     state = opt.init(eqx.filter(net, eqx.is_array))
 
     @eqx.filter_jit
-    def step(net, state, L, K, W, D):
-        loss, grads = eqx.filter_value_and_grad(loss_fn)(net, L, K, W, D)
+    def step(net, state, L, K, W, D, F):
+        loss, grads = eqx.filter_value_and_grad(loss_fn)(net, L, K, W, D, F)
         updates, state = opt.update(grads, state, eqx.filter(net, eqx.is_array))
         return eqx.apply_updates(net, updates), state, loss
 
     gen = batches(rng, [labels[i] for i in kept], [truth[i] for i in kept], [kps[i] for i in kept],
-                  [depths[i] for i in kept], args.batch)
-    held_set = ([labels[i] for i in held], [kps[i] for i in held], [depths[i] for i in held])
+                  [depths[i] for i in kept], args.batch, [depth_on[i] for i in kept])
+    held_set = ([labels[i] for i in held], [kps[i] for i in held], [depths[i] for i in held],
+                [depth_on[i] for i in held])
     t0 = time.perf_counter()
     running = []
     for it in range(args.steps):
-        L, K, W, D = next(gen)
-        net, state, loss = step(net, state, L, K, W, D)
+        L, K, W, D, F = next(gen)
+        net, state, loss = step(net, state, L, K, W, D, F)
         running.append(float(loss))
         if (it + 1) % 250 == 0:
             e, _, de, _ = held_out_errors(net, *held_set)
@@ -185,6 +197,7 @@ def train(args) -> int:
             running = []
     errors, median_scale, depth_errors, median_depth_scale = held_out_errors(net, *held_set)
     info = dict(steps=args.steps, batch=args.batch, lr=args.lr, seed=args.seed, width=args.width,
+                positions_only=[str(d) for d in args.positions_only],
                 takes=len(sources) - n_held, windows=len(kept), held_out_takes=int(n_held),
                 frames=int(sum(len(labels[i]) for i in kept)),
                 held_out_error_px={j: round(float(v), 2) for j, v in zip(KEYPOINT_JOINTS, errors)},
@@ -255,6 +268,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--set", nargs="+", default=["data/keypoint_set"], metavar="DIR",
                     help="one or more sets of experiments/keypoint_set.py")
+    ap.add_argument("--positions-only", nargs="+", default=[], metavar="DIR",
+                    help="sets among --set that train the positions only (their depths are not learned)")
     ap.add_argument("--out", default=None, metavar="FILE", help="default: jaxmocap/data/armnet.npz")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch", type=int, default=32)

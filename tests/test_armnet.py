@@ -214,6 +214,39 @@ def test_the_fit_is_reproducible_under_a_seed(tmp_path):
     assert not np.array_equal(outs[0]["p00"], np.asarray(armnet.ArmNet(jax.random.PRNGKey(0), 8).convs[0].weight))
 
 
+def test_a_positions_only_set_leaves_the_depth_head_as_it_started(tmp_path):
+    pytest.importorskip("optax")
+    import json
+
+    import fit_armnet
+
+    labels, truth, depths = _model_label_maps("joy", range(0, 165, 40), with_depths=True)
+    sets = []
+    for name in ("plain", "arms"):
+        d = tmp_path / name
+        d.mkdir()
+        np.savez(d / "0.npz", labels=labels, true_labels=labels, keypoints=truth, depths=depths)
+        (d / "index.json").write_text(json.dumps(dict(credit="test", takes=[
+            dict(source=f"{name}.bvh", index=0, started=True, file="0.npz")])))
+        sets.append(str(d))
+    start = armnet.ArmNet(jax.random.PRNGKey(0), 8)
+    out = tmp_path / "net.npz"
+    fit_armnet.main(["--set", *sets, "--positions-only", *sets, "--out", str(out), "--steps", "3", "--batch", "4",
+                     "--width", "8"])
+    net = armnet.load(out)
+    assert armnet.load_info(out)["positions_only"] == sets
+    for a, b in ((net.depth.weight, start.depth.weight), (net.depth_scale.weight, start.depth_scale.weight)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # no depth was learned
+    assert not np.array_equal(np.asarray(net.convs[0].weight), np.asarray(start.convs[0].weight))
+    # the loss leaves out the depths of frames whose depths are not learned, and only those
+    L = jnp.asarray(labels[:2], jnp.int32)
+    K, W = jnp.asarray(truth[:2]), jnp.ones((2, 6))
+    D = jnp.asarray(depths[:2])
+    off, on = jnp.zeros(2), jnp.ones(2)
+    assert fit_armnet.loss_fn(start, L, K, W, D, off) == fit_armnet.loss_fn(start, L, K, W, D + 1.0, off)
+    assert fit_armnet.loss_fn(start, L, K, W, D, on) != fit_armnet.loss_fn(start, L, K, W, D + 1.0, on)
+
+
 def test_the_tracker_option_gives_every_observation_the_networks_keypoints():
     from jaxmocap.observation import observation_from_class_map
 
