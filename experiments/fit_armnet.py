@@ -90,12 +90,11 @@ def augment(rng, labels: np.ndarray, keypoints: np.ndarray, depths: np.ndarray,
     return out, kp.astype(np.float32), np.asarray(depths, np.float32)
 
 
-def batches(rng, labels, truth, kps, depths, batch: int, depth_on=None):
+def batches(rng, labels, truth, kps, depths, batch: int, depth_on):
     """Endless augmented batches (labels (B, 120, 160) int32, keypoints (B, 6, 2), weights
     (B, 6), depths (B, 4), whether each depth is learned (B,))."""
     sizes = np.array([len(x) for x in labels])
     p = sizes / sizes.sum()
-    depth_on = [True] * len(labels) if depth_on is None else depth_on
     while True:
         L, K, D, F = [], [], [], []
         for _ in range(batch):
@@ -130,14 +129,14 @@ def loss_fn(net, labels, keypoints, weights, depths, depth_on):
     return pos_loss + jnp.sum(dnll * dw) / jnp.maximum(jnp.sum(dw), 1.0)
 
 
-def held_out_errors(net, labels, kps, depths, depth_on=None) -> tuple[np.ndarray, float, np.ndarray, float]:
+def held_out_errors(net, labels, kps, depths, depth_on) -> tuple[np.ndarray, float, np.ndarray, float]:
     """On the held-out frames: the mean error per joint (px at 160x120), the median
     scale, the mean depth error per depth joint (arm lengths; over the windows whose
     depths are learned, ``depth_on``) and the median depth scale."""
     from jaxmocap import armnet
 
     errs, scales, derrs, dscales = [], [], [], []
-    for L, K, D, on in zip(labels, kps, depths, [True] * len(labels) if depth_on is None else depth_on):
+    for L, K, D, on in zip(labels, kps, depths, depth_on):
         for s in range(0, len(L), 64):
             out = armnet.predict_batch(net, np.asarray(L[s:s + 64], np.int32))
             errs.append(np.linalg.norm(np.asarray(out.positions) - K[s:s + 64], axis=-1))

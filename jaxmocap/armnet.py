@@ -217,7 +217,8 @@ class ArmKeypoints:
     joint's confidence is ``min(1, m / scale)``, with ``m`` the median scale of the
     network's held-out frames (a joint as certain as the typical one counts fully)."""
 
-    def __init__(self, path=DEFAULT_FILE):
+    def __init__(self, path=None):
+        path = DEFAULT_FILE if path is None else path  # None: the shipped one
         self.net = load(path)
         self.median_scale_px = float(load_info(path)["median_scale_px"])
 

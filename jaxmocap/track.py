@@ -321,8 +321,7 @@ class Session:
         if self.config.arm_keypoints:
             from .armnet import ArmKeypoints
 
-            self._arm_keypoints = ArmKeypoints() if self.config.arm_network is None \
-                else ArmKeypoints(self.config.arm_network)
+            self._arm_keypoints = ArmKeypoints(self.config.arm_network)
 
     def push(self, image, keypoints=None) -> FrameEstimate | None:
         """Track one BGR uint8 frame (H, W, 3) of ``camera``'s size (None: still
